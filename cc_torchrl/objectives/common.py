@@ -1,0 +1,404 @@
+"""The actor-critic base every cc_torchrl loss stands on.
+
+:class:`ActorCriticLoss` holds the plumbing the four losses share -- functional parameters
+and their target copies, the vectorized critic ensemble, the Bellman target, the critic loss
+with its priority write and importance weights, the diagnostics -- so that each loss file is
+left with its own formula and nothing else.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDictBase, TensorDictParams
+from tensordict.nn import TensorDictModule
+from tensordict.utils import NestedKey
+from torch import Tensor
+from torchrl.data.tensor_specs import Bounded, Composite, TensorSpec
+from torchrl.objectives.common import LossModule
+from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator, distance_loss
+
+from cc_torchrl.objectives import functional as F
+
+__all__ = ["ActorCriticLoss", "LOSS_FUNCTIONS", "REDUCTIONS"]
+
+LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
+REDUCTIONS = ("mean", "sum", "none")
+
+
+def check_choice(name: str, value, choices: Sequence) -> None:
+    """Raise a ``ValueError`` naming ``name`` unless ``value`` is one of ``choices``."""
+    if value not in choices:
+        raise ValueError(f"{name}={value!r} is not supported; expected one of {list(choices)}.")
+
+
+def check_positive_int(name: str, value) -> None:
+    """Raise unless ``value`` is an integer >= 1."""
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"{name}={value!r} is not supported; expected an integer >= 1.")
+
+
+def check_non_negative(name: str, value) -> None:
+    """Raise unless every entry of ``value`` is a finite number >= 0."""
+    tensor = torch.as_tensor(value, dtype=torch.float64)
+    if not bool(torch.isfinite(tensor).all()) or bool((tensor < 0).any()):
+        raise ValueError(f"{name}={value!r} is not supported; expected a finite value >= 0.")
+
+
+def action_bounds(action_spec: TensorSpec | None, action_key: NestedKey, owner: str) -> tuple[Tensor, Tensor]:
+    """The per-dimension ``(low, high)`` bounds of a bounded action spec.
+
+    A :class:`~torchrl.data.Composite` spec is indexed with ``action_key`` first.
+    """
+    if isinstance(action_spec, Composite):
+        action_spec = action_spec[action_key]
+    if not isinstance(action_spec, Bounded):
+        raise ValueError(
+            f"{owner}: action_spec={action_spec!r} is not supported; expected a "
+            "torchrl.data.Bounded spec (or a Composite holding one under the action key)."
+        )
+    low, high = action_spec.space.low, action_spec.space.high
+    if bool((low > high).any()):
+        raise ValueError(f"{owner}: action_spec has a low bound above its high bound ({low} > {high}).")
+    return low.clone(), high.clone()
+
+
+def _functional(module: TensorDictModule, in_dims: tuple, randomness: str):
+    """``vmap`` a tensordict module over a stack of parameters (and optionally inputs)."""
+
+    def call(td: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
+        with params.to_module(module, preserve_module_state=False):
+            return module(td)
+
+    return torch.vmap(call, in_dims, randomness=randomness)
+
+
+class ActorCriticLoss(LossModule):
+    """Shared base of :class:`DDPGLoss`, :class:`TD3Loss`, :class:`SACLoss` and :class:`SD3Loss`.
+
+    It converts the actor and critic modules into functional parameters (with target copies
+    that TorchRL's :class:`~torchrl.objectives.SoftUpdate` and
+    :class:`~torchrl.objectives.HardUpdate` find), stacks the critic ensemble so that all its
+    members run in one vectorized call, and provides the pieces every loss needs. Subclasses
+    write only their formula, in ``actor_loss``, ``value_loss`` and ``forward``.
+
+    Args:
+        actor_network: the actor, or a list of actors (one per ensemble member).
+        critic_network: the critic, or a list of critics (one per ensemble member). A single
+            module is expanded to the ensemble size with independently resampled parameters,
+            as TorchRL does.
+
+    Keyword Args:
+        num_actor_nets: ``None`` for a single actor, or the number of stacked actors.
+        num_qvalue_nets: the number of critics in the ensemble.
+        action_spec: the action spec, required where the loss needs the action bounds.
+        needs_bounds: whether the loss needs ``action_spec`` to be bounded.
+        loss_function: the critic's distance, one of ``"l2"``, ``"l1"``, ``"smooth_l1"``.
+        delay_actor: whether to keep a target copy of the actor.
+        delay_qvalue: whether to keep a target copy of the critics.
+        separate_losses: if ``True``, parameters the critic shares with the actor are trained by
+            the actor loss only.
+        reduction: ``"mean"``, ``"sum"`` or ``"none"``.
+        use_prioritized_weights: ``True``/``"auto"`` to weight the losses by the
+            ``priority_weight`` entry when it is present, ``False`` to ignore it.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        """The tensordict keys a loss reads or writes; rename any with ``set_keys``.
+
+        Attributes:
+            action: the action taken, read from the batch; also the actor's output key.
+            state_action_value: the critic's output key.
+            priority: where the per-sample TD error is written (the prioritized sampler's
+                priority key).
+            reward: the reward, read under ``"next"``.
+            done: the done flag, under ``"next"``; kept for compatibility with TorchRL's keys,
+                never used to stop bootstrapping.
+            terminated: the termination flag, under ``"next"``; the only flag that stops
+                bootstrapping.
+            priority_weight: the importance weight written by a prioritized sampler.
+        """
+
+        action: NestedKey = "action"
+        state_action_value: NestedKey = "state_action_value"
+        priority: NestedKey = "td_error"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+        priority_weight: NestedKey = "priority_weight"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    default_value_estimator = ValueEstimators.TD0
+    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
+    #: Attribute name of the critic; TorchRL's DDPG calls its critic ``value_network``.
+    critic_name: str = "qvalue_network"
+
+    actor_network: TensorDictModule
+    actor_network_params: TensorDictParams
+    target_actor_network_params: TensorDictParams
+    qvalue_network: TensorDictModule
+    qvalue_network_params: TensorDictParams
+    target_qvalue_network_params: TensorDictParams
+    value_network: TensorDictModule
+    value_network_params: TensorDictParams
+    target_value_network_params: TensorDictParams
+
+    def __init__(
+        self,
+        actor_network: TensorDictModule | Sequence[TensorDictModule],
+        critic_network: TensorDictModule | Sequence[TensorDictModule],
+        *,
+        num_actor_nets: int | None,
+        num_qvalue_nets: int,
+        action_spec: TensorSpec | None,
+        needs_bounds: bool,
+        loss_function: str,
+        delay_actor: bool,
+        delay_qvalue: bool,
+        separate_losses: bool,
+        reduction: str,
+        use_prioritized_weights: str | bool,
+    ) -> None:
+        owner = type(self).__name__
+        check_choice(f"{owner}: loss_function", loss_function, LOSS_FUNCTIONS)
+        check_choice(f"{owner}: reduction", reduction, REDUCTIONS)
+        check_choice(f"{owner}: use_prioritized_weights", use_prioritized_weights, (True, False, "auto"))
+        check_positive_int(f"{owner}: num_qvalue_nets", num_qvalue_nets)
+        super().__init__()
+        self.loss_function = loss_function
+        self.reduction = reduction
+        self.use_prioritized_weights = use_prioritized_weights
+        self.delay_actor = delay_actor
+        self.delay_qvalue = delay_qvalue
+        self.num_actor_nets = num_actor_nets
+        self.num_qvalue_nets = num_qvalue_nets
+        self._in_keys = None
+
+        actor_network = self._as_members(actor_network, num_actor_nets, "actor_network")
+        critic_network = self._as_members(critic_network, num_qvalue_nets, self.critic_name)
+        self.convert_to_functional(
+            actor_network, "actor_network", num_actor_nets, create_target_params=delay_actor
+        )
+        policy_params = None
+        if separate_losses:
+            actors = actor_network if isinstance(actor_network, list) else [actor_network]
+            policy_params = [p for actor in actors for p in actor.parameters()]
+        self.convert_to_functional(
+            critic_network,
+            self.critic_name,
+            num_qvalue_nets,
+            create_target_params=delay_qvalue,
+            compare_against=policy_params,
+        )
+
+        if action_spec is not None or needs_bounds:
+            low, high = action_bounds(action_spec, self.tensor_keys.action, owner)
+        else:
+            low = high = torch.zeros(0)
+        device = next(iter(self.actor_network_params.values(True, True))).device
+        self.register_buffer("action_low", low.to(device))
+        self.register_buffer("action_high", high.to(device))
+        self._action_spec = action_spec
+        self._make_vmap()
+
+    @staticmethod
+    def _as_members(network, count: int | None, name: str):
+        """Return the form ``convert_to_functional`` takes for an ensemble of ``count``."""
+        if isinstance(network, (list, tuple)):
+            if count is None or len(network) != count:
+                raise ValueError(f"{name}: got a list of {len(network)} modules, expected {count}.")
+            return list(network)
+        if count == 1:
+            # a list of one keeps the module's own values instead of resampling them
+            return [network]
+        return network
+
+    def _make_vmap(self) -> None:
+        randomness = self.vmap_randomness
+        critic = self.critic
+        self._critic_shared = _functional(critic, (None, 0), randomness)
+        self._critic_paired = _functional(critic, (0, 0), randomness)
+        if self.num_actor_nets is not None:
+            self._actor_shared = _functional(self.actor_network, (None, 0), randomness)
+
+    def set_vmap_randomness(self, value) -> None:  # noqa: D102 (documented in TorchRL)
+        super().set_vmap_randomness(value)
+        self._make_vmap()
+
+    # -- access to the critic under its TorchRL name ---------------------------------------
+
+    @property
+    def critic(self) -> TensorDictModule:
+        """The (parameter-free) critic module."""
+        return getattr(self, self.critic_name)
+
+    @property
+    def critic_params(self) -> TensorDictParams:
+        """The trainable critic parameters, stacked over the ensemble."""
+        return getattr(self, f"{self.critic_name}_params")
+
+    @property
+    def target_critic_params(self) -> TensorDictParams:
+        """The target critic parameters, stacked over the ensemble."""
+        return getattr(self, f"target_{self.critic_name}_params")
+
+    # -- keys --------------------------------------------------------------------------------
+
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        if self._value_estimator is not None:
+            self._value_estimator.set_keys(
+                value=self.tensor_keys.state_action_value,
+                reward=self.tensor_keys.reward,
+                done=self.tensor_keys.done,
+                terminated=self.tensor_keys.terminated,
+            )
+        self._in_keys = None
+
+    @property
+    def in_keys(self) -> list[NestedKey]:
+        """Every input entry the loss reads."""
+        if self._in_keys is None:
+            keys = {
+                self.tensor_keys.action,
+                ("next", self.tensor_keys.reward),
+                ("next", self.tensor_keys.terminated),
+                *self.actor_network.in_keys,
+                *(("next", key) if isinstance(key, str) else ("next", *key) for key in self.actor_network.in_keys),
+                *self.critic.in_keys,
+            }
+            self._in_keys = sorted(keys, key=str)
+        return self._in_keys
+
+    @in_keys.setter
+    def in_keys(self, values) -> None:
+        self._in_keys = values
+
+    # -- value estimator ---------------------------------------------------------------------
+
+    def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
+        """Set the discount (``gamma``) of the one-step target.
+
+        Only TD(0) is supported: every loss here learns from single transitions.
+
+        Examples:
+            >>> import torch
+            >>> from cc_torchrl.modules import make_deterministic_actor, make_qvalue
+            >>> from cc_torchrl.objectives import DDPGLoss
+            >>> from torchrl.data import Bounded
+            >>> spec = Bounded(-torch.ones(1), torch.ones(1), (1,))
+            >>> loss = DDPGLoss(make_deterministic_actor(2, spec, hidden_sizes=(4,)),
+            ...                 make_qvalue(2, 1, hidden_sizes=(4,)))
+            >>> float(loss.make_value_estimator(gamma=0.98).value_estimator.gamma)
+            0.98...
+        """
+        gamma = hyperparams.get("gamma")
+        if gamma is not None and not (0.0 <= float(gamma) < 1.0):
+            raise ValueError(f"{type(self).__name__}: gamma={gamma!r} is not supported; expected 0 <= gamma < 1.")
+        value_type, hp = self._prepare_value_estimator_kwargs(value_type, **hyperparams)
+        if value_type is None:
+            return self
+        dispatch_value_estimator(
+            self,
+            value_type,
+            supported=self.SUPPORTED_VALUE_ESTIMATORS,
+            tensor_keys={
+                "value": self.tensor_keys.state_action_value,
+                "reward": self.tensor_keys.reward,
+                "done": self.tensor_keys.done,
+                "terminated": self.tensor_keys.terminated,
+            },
+            value_network=None,
+            **hp,
+        )
+        return self
+
+    def _discount(self) -> Tensor:
+        return self.value_estimator.gamma
+
+    # -- shared computations -----------------------------------------------------------------
+
+    def _bellman_target(self, tensordict: TensorDictBase, next_value: Tensor) -> Tensor:
+        """``r + gamma (1 - terminated) V(s')``; ``next_value`` may carry leading dims."""
+        batch = tensordict.batch_size
+        reward = tensordict.get(("next", self.tensor_keys.reward)).reshape(batch)
+        terminated = tensordict.get(("next", self.tensor_keys.terminated)).reshape(batch)
+        return F.td0_target(reward, terminated, next_value, self._discount())
+
+    def _act(self, tensordict: TensorDictBase, params: TensorDictBase) -> Tensor:
+        """The action of the actor with ``params`` on the actor's inputs of ``tensordict``."""
+        td = tensordict.select(*self.actor_network.in_keys, strict=False)
+        with params.to_module(self.actor_network, preserve_module_state=False):
+            return self.actor_network(td).get(self.tensor_keys.action)
+
+    def _with_action(self, tensordict: TensorDictBase, action: Tensor, *, leading: int = 0) -> TensorDictBase:
+        """The critic's inputs from ``tensordict``, with ``action`` in place of the batch's.
+
+        ``action`` may carry ``leading`` dimensions in front of the batch (one per stacked
+        actor) and extra dimensions between the batch and the action dimension (SD3's
+        candidates); the other inputs are expanded to match, without copies.
+        """
+        action_key = self.tensor_keys.action
+        td = tensordict.select(*(k for k in self.critic.in_keys if k != action_key), strict=False)
+        batch = td.batch_size
+        lead = action.shape[:leading]
+        extra = action.shape[leading + len(batch) : -1]
+        if lead or extra:
+            td = td.reshape(*([1] * leading), *batch, *([1] * len(extra))).expand(*lead, *batch, *extra)
+        td.set(action_key, action)
+        return td
+
+    def _next_inputs(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The next-state entries the actor and critics read."""
+        keys = {*self.actor_network.in_keys, *self.critic.in_keys} - {self.tensor_keys.action}
+        return tensordict.get("next").select(*keys, strict=False)
+
+    def _q_values(self, tensordict: TensorDictBase, params: TensorDictBase, *, paired: bool = False) -> Tensor:
+        """Q values of the critic ensemble, ``[E, *batch]``.
+
+        With ``paired=False`` every critic scores the same input; with ``paired=True`` the
+        input carries the ensemble dimension in front and critic ``e`` scores slice ``e``.
+        """
+        td = tensordict.select(*self.critic.in_keys, strict=False)
+        call = self._critic_paired if paired else self._critic_shared
+        return call(td, params).get(self.tensor_keys.state_action_value).squeeze(-1)
+
+    def _critic_loss(
+        self, tensordict: TensorDictBase, pred: Tensor, target: Tensor
+    ) -> tuple[Tensor, Tensor]:
+        """Distance between each critic and its target, summed over the ensemble.
+
+        Writes ``|Q - y|`` (the largest over the ensemble) into ``tensordict`` under the
+        priority key, and weights the reduction by the importance weights when present.
+
+        Returns:
+            ``(loss, td_error)``.
+        """
+        target = target.expand_as(pred)
+        per_sample = distance_loss(pred, target, loss_function=self.loss_function).sum(0)
+        td_error = (pred.detach() - target).abs().amax(0)
+        tensordict.set(self.tensor_keys.priority, td_error)
+        return self._reduce(per_sample, tensordict), td_error
+
+    def _reduce(self, loss: Tensor, tensordict: TensorDictBase) -> Tensor:
+        weights = self._maybe_get_priority_weight(tensordict)
+        return self._reduce_loss(loss, tensordict=tensordict, weights=weights)
+
+    @staticmethod
+    @torch.no_grad()
+    def _critic_diagnostics(pred: Tensor, target: Tensor, td_error: Tensor) -> dict[str, Tensor]:
+        """Detached summaries of the critic ensemble (DESIGN.md section 4)."""
+        pred = pred.detach()
+        out = {
+            "q_mean": pred.mean(),
+            "q_max": pred.max(),
+            "q_min": pred.min(),
+            "target_mean": target.detach().mean(),
+            "td_error_mean": td_error.mean(),
+        }
+        if pred.shape[0] > 1:
+            out["q_gap"] = (pred.amax(0) - pred.amin(0)).mean()
+        return out

@@ -1,0 +1,214 @@
+"""The pure math of the losses, as plain tensor functions.
+
+Every function here is free of modules and tensordicts, so each can be checked against
+numbers computed by hand. The loss modules call them; nothing else in a loss computes a
+formula.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor
+
+__all__ = [
+    "td0_target",
+    "smoothed_target_action",
+    "smoothed_candidates",
+    "gaussian_log_density",
+    "softmax_operator",
+    "softmax_weights",
+    "effective_sample_size",
+    "sac_soft_value",
+    "temperature_loss",
+]
+
+
+def td0_target(reward: Tensor, terminated: Tensor, next_value: Tensor, gamma: float | Tensor) -> Tensor:
+    """One-step Bellman target ``r + gamma * (1 - terminated) * V(s')``.
+
+    Only ``terminated`` stops bootstrapping: a transition cut by a time limit (truncated, not
+    terminated) still bootstraps from its next state.
+
+    Args:
+        reward: rewards, any shape.
+        terminated: termination flags, broadcastable to ``reward``.
+        next_value: value of the next state, broadcastable to ``reward``.
+        gamma: discount factor.
+
+    Returns:
+        The target, with the broadcast shape of the inputs.
+
+    Examples:
+        >>> td0_target(torch.tensor([1.0, 1.0]), torch.tensor([False, True]),
+        ...            torch.tensor([10.0, 10.0]), 0.9)
+        tensor([10.,  1.])
+    """
+    not_terminated = (~terminated.bool()).to(next_value.dtype)
+    return reward + gamma * not_terminated * next_value
+
+
+def smoothed_target_action(
+    action: Tensor,
+    noise: Tensor,
+    noise_clip: float | Tensor,
+    low: Tensor,
+    high: Tensor,
+) -> Tensor:
+    """TD3's target policy smoothing: ``clip(a + clip(noise, -c, c), low, high)``.
+
+    Bounds are per action dimension; nothing assumes every dimension has the same range.
+
+    Args:
+        action: the target actor's action, ``[..., A]``.
+        noise: unclipped Gaussian noise (already scaled by its standard deviation),
+            broadcastable to ``action``.
+        noise_clip: ``c``, in action units (a scalar or one value per dimension).
+        low: lower action bounds, ``[A]``.
+        high: upper action bounds, ``[A]``.
+
+    Returns:
+        The smoothed action, inside ``[low, high]``.
+
+    Examples:
+        >>> smoothed_target_action(torch.tensor([0.9, -0.2]), torch.tensor([0.3, -0.8]),
+        ...                        0.5, -torch.ones(2), torch.ones(2))
+        tensor([ 1.0000, -0.7000])
+    """
+    noise_clip = torch.as_tensor(noise_clip, dtype=noise.dtype, device=noise.device)
+    clipped = torch.maximum(torch.minimum(noise, noise_clip), -noise_clip)
+    return torch.maximum(torch.minimum(action + clipped, high), low)
+
+
+def smoothed_candidates(
+    action: Tensor,
+    num_samples: int,
+    policy_noise: float | Tensor,
+    noise_clip: float | Tensor,
+    low: Tensor,
+    high: Tensor,
+    generator: torch.Generator | None = None,
+) -> tuple[Tensor, Tensor]:
+    """Draw ``K`` smoothed candidate actions around each target action (SD3, steps 2-3).
+
+    Args:
+        action: target actions ``mu``, ``[..., A]``.
+        num_samples: ``K``.
+        policy_noise: ``sigma``, the noise standard deviation in action units.
+        noise_clip: ``c``, in action units.
+        low: lower action bounds, ``[A]``.
+        high: upper action bounds, ``[A]``.
+        generator: optional random generator.
+
+    Returns:
+        ``(candidates, noise)``, both ``[..., K, A]``; ``noise`` is the unclipped ``epsilon``
+        whose density the importance-sampling correction uses.
+
+    Examples:
+        >>> cand, eps = smoothed_candidates(torch.zeros(3, 2), 5, 0.2, 0.5,
+        ...                                 -torch.ones(2), torch.ones(2))
+        >>> cand.shape, eps.shape
+        (torch.Size([3, 5, 2]), torch.Size([3, 5, 2]))
+    """
+    mu = action.unsqueeze(-2)
+    shape = (*action.shape[:-1], num_samples, action.shape[-1])
+    standard = torch.randn(shape, dtype=action.dtype, device=action.device, generator=generator)
+    noise = standard * torch.as_tensor(policy_noise, dtype=action.dtype, device=action.device)
+    return smoothed_target_action(mu, noise, noise_clip, low, high), noise
+
+
+def gaussian_log_density(noise: Tensor, std: float | Tensor) -> Tensor:
+    """Log density of ``noise`` under ``N(0, std^2 I)``, summed over the last dimension.
+
+    A zero standard deviation has no density; the importance-sampling correction is then a
+    constant, so zero is returned.
+
+    Examples:
+        >>> gaussian_log_density(torch.zeros(1, 2), 1.0)
+        tensor([-1.8379])
+    """
+    std = torch.as_tensor(std, dtype=noise.dtype, device=noise.device).expand(noise.shape[-1:])
+    if bool((std == 0).any()):
+        return torch.zeros(noise.shape[:-1], dtype=noise.dtype, device=noise.device)
+    z = noise / std
+    log_norm = torch.log(std).sum() + 0.5 * noise.shape[-1] * math.log(2 * math.pi)
+    return -0.5 * z.pow(2).sum(-1) - log_norm
+
+
+def softmax_weights(q: Tensor, beta: float, log_density: Tensor | None = None) -> Tensor:
+    """Normalized weights of the softmax operator over the last dimension.
+
+    ``w_k = exp(beta * (q_k - max_j q_j)) / p(eps_k)``, normalized to sum to one. The
+    computation runs in log space, so a large ``beta * |q|`` cannot overflow.
+
+    Args:
+        q: values of the ``K`` candidates, ``[..., K]``.
+        beta: inverse temperature, ``>= 0``.
+        log_density: optional log density of each candidate's noise, ``[..., K]``; when given,
+            each weight is divided by its density (importance sampling).
+
+    Returns:
+        Weights ``[..., K]`` that sum to one over the last dimension.
+    """
+    logits = beta * q
+    if log_density is not None:
+        logits = logits - log_density
+    return torch.softmax(logits, dim=-1)
+
+
+def softmax_operator(q: Tensor, beta: float, log_density: Tensor | None = None) -> Tensor:
+    """SD3's softmax value operator ``V = sum_k w_k q_k / sum_k w_k`` over the last dimension.
+
+    ``beta -> 0`` gives the mean of the candidates, ``beta -> inf`` their maximum.
+
+    Args:
+        q: values of the ``K`` candidates, ``[..., K]``.
+        beta: inverse temperature, ``>= 0``.
+        log_density: optional log density of each candidate's unclipped noise, ``[..., K]``.
+
+    Returns:
+        ``V``, shape ``[...]``.
+
+    Examples:
+        >>> q = torch.tensor([[1.0, 2.0, 3.0]])
+        >>> softmax_operator(q, 0.0)
+        tensor([2.])
+        >>> softmax_operator(q, 1e4)
+        tensor([3.])
+    """
+    return (softmax_weights(q, beta, log_density) * q).sum(-1)
+
+
+def effective_sample_size(weights: Tensor) -> Tensor:
+    """Kish's effective number of samples ``1 / sum_k p_k^2`` of normalized weights.
+
+    ``K`` for uniform weights, ``1`` when one candidate takes all the weight.
+
+    Examples:
+        >>> effective_sample_size(torch.tensor([0.25, 0.25, 0.25, 0.25]))
+        tensor(4.)
+    """
+    return 1.0 / weights.pow(2).sum(-1)
+
+
+def sac_soft_value(q_min: Tensor, log_prob: Tensor, alpha: Tensor | float) -> Tensor:
+    """SAC's soft state value ``min_i Q_i(s, a) - alpha * log pi(a | s)``.
+
+    Examples:
+        >>> sac_soft_value(torch.tensor([1.0]), torch.tensor([-2.0]), 0.5)
+        tensor([2.])
+    """
+    return q_min - alpha * log_prob
+
+
+def temperature_loss(log_alpha: Tensor, log_prob: Tensor, target_entropy: Tensor | float) -> Tensor:
+    """SAC's temperature loss ``-log(alpha) * (log pi(a|s) + target_entropy)``, per sample.
+
+    ``log_prob`` is treated as a constant: only ``log_alpha`` gets a gradient.
+
+    Examples:
+        >>> temperature_loss(torch.tensor(0.0), torch.tensor([1.0]), -1.0)
+        tensor([-0.])
+    """
+    return -log_alpha * (log_prob.detach() + target_entropy)

@@ -1,0 +1,258 @@
+"""SAC with automatic temperature (Haarnoja et al., 2018)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule, dispatch
+from torch import Tensor
+from torchrl.data.tensor_specs import TensorSpec
+from torchrl.modules.distributions.utils import rsample_and_log_prob
+
+from cc_torchrl.objectives import functional as F
+from cc_torchrl.objectives.common import ActorCriticLoss, action_bounds
+
+__all__ = ["SACLoss"]
+
+
+class SACLoss(ActorCriticLoss):
+    r"""Soft Actor-Critic loss with twin critics and a learned temperature.
+
+    With :math:`\tilde a' \sim \pi(\cdot|s')` and :math:`\tilde a \sim \pi(\cdot|s)` drawn by
+    reparameterization:
+
+    .. math::
+
+        y = r + \gamma (1 - \mathrm{term}) \big(\min_i Q_i^-(s', \tilde a')
+            - \alpha \log \pi(\tilde a'|s')\big), \qquad L_Q = \sum_i (Q_i(s, a) - y)^2
+
+        L_\pi = \alpha \log \pi(\tilde a|s) - \min_i Q_i(s, \tilde a), \qquad
+        L_\alpha = -\log\alpha \, (\log \pi(\tilde a|s) + \bar{\mathcal H}).
+
+    Args:
+        actor_network: a probabilistic actor (for instance a tanh-normal
+            :class:`~torchrl.modules.ProbabilisticActor`) whose distribution is sampled by
+            reparameterization.
+        qvalue_network: one critic (the others are independent re-initialisations) or a list
+            of ``num_qvalue_nets`` critics.
+
+    Keyword Args:
+        action_spec: the action spec; used for ``target_entropy="auto"`` when given, else the
+            actor's ``spec`` is used.
+        num_qvalue_nets: number of critics. Defaults to ``2``.
+        loss_function: critic distance. Defaults to ``"l2"`` as in the paper; TorchRL's
+            ``SACLoss`` defaults to ``"smooth_l1"``.
+        alpha_init: initial temperature, ``> 0``. Defaults to ``1.0``.
+        min_alpha: lower clamp of the temperature, or ``None``.
+        max_alpha: upper clamp of the temperature, or ``None``.
+        fixed_alpha: keep the temperature at ``alpha_init``. Defaults to ``False``.
+        target_entropy: ``"auto"`` (``-dim(A)``, the paper's heuristic) or a number.
+        delay_actor: keep a target actor for the next-state samples. Defaults to ``False``
+            (the paper samples ``a'`` from the current policy).
+        delay_qvalue: keep target critics. Defaults to ``True``.
+        separate_losses: train parameters the critics share with the actor by the actor loss
+            only. Defaults to ``False``.
+        reduction: ``"mean"`` (default), ``"sum"`` or ``"none"``.
+        use_prioritized_weights: weight the losses by ``priority_weight`` when present.
+
+    The output holds ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha``,
+    ``entropy`` (``-log pi`` averaged over the batch), ``log_std_mean`` (the actor's mean
+    log standard deviation, when its distribution exposes ``scale``) and the critic
+    diagnostics.
+
+    .. note::
+        Deviations from the paper: none in the loss. As in TorchRL, ``loss_alpha`` takes the
+        log-temperature (the paper's code does the same; its text writes ``alpha``), and
+        the importance weights of prioritized replay, when present, weight all three losses.
+
+    Examples:
+        >>> import torch
+        >>> from cc_torchrl.modules import make_tanh_normal_actor, make_qvalue
+        >>> from cc_torchrl.objectives import SACLoss
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> spec = Bounded(-torch.ones(2), torch.ones(2), (2,))
+        >>> loss = SACLoss(make_tanh_normal_actor(3, spec, hidden_sizes=(16,)),
+        ...                make_qvalue(3, 2, hidden_sizes=(16,)), action_spec=spec)
+        >>> data = TensorDict({
+        ...     "observation": torch.randn(4, 3), "action": spec.rand((4,)),
+        ...     ("next", "observation"): torch.randn(4, 3),
+        ...     ("next", "reward"): torch.randn(4, 1),
+        ...     ("next", "done"): torch.zeros(4, 1, dtype=torch.bool),
+        ...     ("next", "terminated"): torch.zeros(4, 1, dtype=torch.bool),
+        ... }, [4])
+        >>> out = loss(data)
+        >>> sorted(k for k in out.keys() if k.startswith("loss_"))
+        ['loss_actor', 'loss_alpha', 'loss_qvalue']
+        >>> float(loss.target_entropy)
+        -2.0
+
+    References:
+        Haarnoja et al., "Soft Actor-Critic Algorithms and Applications", arXiv:1812.05905, 2018.
+    """
+
+    out_keys = ["loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"]
+
+    def __init__(
+        self,
+        actor_network: ProbabilisticTensorDictSequential,
+        qvalue_network: TensorDictModule | Sequence[TensorDictModule],
+        *,
+        action_spec: TensorSpec | None = None,
+        num_qvalue_nets: int = 2,
+        loss_function: str = "l2",
+        alpha_init: float = 1.0,
+        min_alpha: float | None = None,
+        max_alpha: float | None = None,
+        fixed_alpha: bool = False,
+        target_entropy: str | float = "auto",
+        delay_actor: bool = False,
+        delay_qvalue: bool = True,
+        separate_losses: bool = False,
+        reduction: str = "mean",
+        use_prioritized_weights: str | bool = "auto",
+    ) -> None:
+        owner = type(self).__name__
+        if not (isinstance(alpha_init, (int, float)) and math.isfinite(alpha_init) and alpha_init > 0):
+            raise ValueError(f"{owner}: alpha_init={alpha_init!r} is not supported; expected a finite number > 0.")
+        for name, value in (("min_alpha", min_alpha), ("max_alpha", max_alpha)):
+            if value is not None and not value > 0:
+                raise ValueError(f"{owner}: {name}={value!r} is not supported; expected None or a number > 0.")
+        if min_alpha is not None and max_alpha is not None and min_alpha > max_alpha:
+            raise ValueError(f"{owner}: min_alpha={min_alpha!r} is above max_alpha={max_alpha!r}.")
+        if not (target_entropy == "auto" or isinstance(target_entropy, (int, float))):
+            raise ValueError(f"{owner}: target_entropy={target_entropy!r} is not supported; expected 'auto' or a number.")
+        super().__init__(
+            actor_network,
+            qvalue_network,
+            num_actor_nets=None,
+            num_qvalue_nets=num_qvalue_nets,
+            action_spec=action_spec,
+            needs_bounds=False,
+            loss_function=loss_function,
+            delay_actor=delay_actor,
+            delay_qvalue=delay_qvalue,
+            separate_losses=separate_losses,
+            reduction=reduction,
+            use_prioritized_weights=use_prioritized_weights,
+        )
+        device = self.action_low.device
+        self.fixed_alpha = fixed_alpha
+        self.min_log_alpha = -math.inf if min_alpha is None else math.log(min_alpha)
+        self.max_log_alpha = math.inf if max_alpha is None else math.log(max_alpha)
+        log_alpha = torch.tensor(math.log(alpha_init), device=device)
+        if fixed_alpha:
+            self.register_buffer("log_alpha", log_alpha)
+        else:
+            self.log_alpha = torch.nn.Parameter(log_alpha)
+        if target_entropy == "auto":
+            spec = action_spec if action_spec is not None else getattr(actor_network, "spec", None)
+            if spec is None:
+                raise ValueError(
+                    f"{owner}: target_entropy='auto' needs the action dimension; pass action_spec "
+                    "or a target_entropy number."
+                )
+            low, _ = action_bounds(spec, self.tensor_keys.action, owner)
+            target_entropy = -float(low.numel())
+        self.register_buffer("target_entropy", torch.tensor(float(target_entropy), device=device))
+
+    @property
+    def alpha(self) -> Tensor:
+        """The temperature ``exp(log_alpha)``, clamped to ``[min_alpha, max_alpha]``, detached."""
+        with torch.no_grad():
+            self.log_alpha.clamp_(self.min_log_alpha, self.max_log_alpha)
+            return self.log_alpha.exp()
+
+    def _sample(self, tensordict: TensorDictBase, params) -> tuple[Tensor, Tensor, Tensor | None]:
+        """Reparameterized action, its log-probability and the policy's scale (if exposed)."""
+        td = tensordict.select(*self.actor_network.in_keys, strict=False)
+        with params.to_module(self.actor_network, preserve_module_state=False):
+            dist = self.actor_network.get_dist(td)
+        action, log_prob = rsample_and_log_prob(dist)
+        return action, log_prob, getattr(dist, "scale", None)
+
+    def actor_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
+        """``alpha log pi(a~|s) - min_i Q_i(s, a~)``, the critics and alpha held fixed.
+
+        Returns:
+            ``(loss, metadata)``; metadata holds ``log_prob`` (per sample, detached),
+            ``entropy`` and ``log_std_mean``.
+        """
+        action, log_prob, scale = self._sample(tensordict, self.actor_network_params)
+        q = self._q_values(self._with_action(tensordict, action), self.critic_params.detach())
+        loss = self._reduce(self.alpha * log_prob - q.amin(0), tensordict)
+        metadata = {"log_prob": log_prob.detach(), "entropy": -log_prob.detach().mean()}
+        if scale is not None:
+            metadata["log_std_mean"] = scale.detach().log().mean()
+        return loss, metadata
+
+    def value_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
+        """Regression of every critic onto the soft clipped double-Q target.
+
+        Writes ``max_i |Q_i(s, a) - y|`` under the priority key.
+
+        Returns:
+            ``(loss, metadata)``; metadata holds ``target_value``, ``next_state_value`` and the
+            critic diagnostics.
+        """
+        with torch.no_grad():
+            next_td = self._next_inputs(tensordict)
+            next_action, next_log_prob, _ = self._sample(next_td, self.target_actor_network_params)
+            next_q = self._q_values(self._with_action(next_td, next_action), self.target_critic_params)
+            next_value = F.sac_soft_value(next_q.amin(0), next_log_prob, self.alpha)
+            target = self._bellman_target(tensordict, next_value)
+        pred = self._q_values(tensordict, self.critic_params)
+        loss, td_error = self._critic_loss(tensordict, pred, target)
+        metadata = self._critic_diagnostics(pred, target, td_error)
+        metadata.update(target_value=target, next_state_value=next_value)
+        return loss, metadata
+
+    def alpha_loss(
+        self, log_prob: Tensor, tensordict: TensorDictBase | None = None
+    ) -> tuple[Tensor, dict[str, Tensor]]:
+        """Temperature loss ``-log(alpha) (log pi(a~|s) + target_entropy)``.
+
+        Args:
+            log_prob: log-probabilities of fresh policy samples (from :meth:`actor_loss`'s
+                metadata); treated as constants.
+            tensordict: the batch, for the importance weights and masks; optional.
+
+        Returns:
+            ``(loss, metadata)``; metadata holds ``alpha``. With ``fixed_alpha`` the loss is
+            computed but has no parameter to move.
+        """
+        per_sample = F.temperature_loss(self.log_alpha, log_prob, self.target_entropy)
+        if tensordict is None:
+            loss = self._reduce_loss(per_sample)
+        else:
+            loss = self._reduce(per_sample, tensordict)
+        return loss, {"alpha": self.alpha}
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """The three SAC losses and their diagnostics.
+
+        Args:
+            tensordict: a batch of transitions.
+
+        Returns:
+            A tensordict with ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha``,
+            ``entropy`` and the detached diagnostics.
+        """
+        loss_qvalue, value_meta = self.value_loss(tensordict)
+        loss_actor, actor_meta = self.actor_loss(tensordict)
+        loss_alpha, alpha_meta = self.alpha_loss(actor_meta.pop("log_prob"), tensordict)
+        return TensorDict(
+            {
+                "loss_actor": loss_actor,
+                "loss_qvalue": loss_qvalue,
+                "loss_alpha": loss_alpha,
+                **alpha_meta,
+                **value_meta,
+                **actor_meta,
+            },
+            [],
+        )

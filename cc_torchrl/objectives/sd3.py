@@ -1,0 +1,341 @@
+"""SD3: TD3 with a softmax value operator (Pan, Cai & Huang, NeurIPS 2020)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
+from tensordict.utils import NestedKey
+from torch import Tensor
+from torchrl.data.tensor_specs import TensorSpec
+from torchrl.objectives import SoftUpdate
+
+from cc_torchrl.objectives import functional as F
+from cc_torchrl.objectives.common import ActorCriticLoss, check_non_negative, check_positive_int
+
+__all__ = ["SD3Loss", "SD3Policy", "PairSoftUpdate", "SD3_BETA"]
+
+#: The per-task inverse temperature ``beta`` of the SD3 paper (reference hyperparameters),
+#: keyed by the gymnasium id with its version suffix and by the bare task name.
+SD3_BETA: dict[str, float] = {
+    "Ant": 0.001,
+    "HalfCheetah": 0.005,
+    "Hopper": 0.05,
+    "Walker2d": 0.1,
+    "Humanoid": 0.05,
+    "Swimmer": 500.0,
+    "BipedalWalker": 0.05,
+    "LunarLanderContinuous": 0.5,
+}
+
+
+def sd3_beta(env_name: str) -> float:
+    """The paper's ``beta`` for a gymnasium id (any version suffix) or bare task name.
+
+    Examples:
+        >>> sd3_beta("Hopper-v5"), sd3_beta("LunarLanderContinuous-v3"), sd3_beta("Walker2d")
+        (0.05, 0.5, 0.1)
+    """
+    task = env_name.rsplit("-v", 1)[0] if "-v" in env_name else env_name
+    if task not in SD3_BETA:
+        raise KeyError(f"env_name={env_name!r} has no beta in the SD3 table; known tasks: {sorted(SD3_BETA)}.")
+    return SD3_BETA[task]
+
+
+class SD3Loss(ActorCriticLoss):
+    r"""Softmax Deep Double Deterministic policy gradients loss.
+
+    Two deterministic actors :math:`\pi_1, \pi_2` and two critics, each with a target copy.
+    The target of critic :math:`i` scores :math:`K` smoothed candidates around
+    :math:`\mu = \pi_i^-(s')` with both target critics and averages them with softmax
+    weights:
+
+    .. math::
+
+        a'_k = \mathrm{clip}(\mu + \mathrm{clip}(\epsilon_k, -c, c), low, high), \quad
+        q_k = \min_j Q_j^-(s', a'_k)
+
+        w_k = \exp(\beta (q_k - \max_j q_j)) \,[/\, p(\epsilon_k)], \quad
+        y_i = r + \gamma (1 - \mathrm{term}) \frac{\sum_k w_k q_k}{\sum_k w_k}
+
+        L_Q = \sum_i (Q_i(s, a) - y_i)^2, \qquad L_\pi = -\sum_i Q_i(s, \pi_i(s)).
+
+    Both pairs are computed at once, vectorized over the pair dimension; all ``2 x 2 x K``
+    candidate scores come from one batched critic call. For the paper's sequential schedule,
+    pass ``pair=0`` (then ``pair=1`` on a fresh batch) to :meth:`value_loss` and
+    :meth:`actor_loss`, and move that pair's targets with :class:`PairSoftUpdate`.
+
+    Args:
+        actor_network: one actor (the second is an independent re-initialisation) or a list
+            of two.
+        qvalue_network: one critic (the second is an independent re-initialisation) or a list
+            of two.
+
+    Keyword Args:
+        action_spec: the bounded action spec. Required.
+        num_samples: ``K``, candidates per target. Defaults to ``50``.
+        beta: inverse temperature of the softmax, ``>= 0``; see :data:`SD3_BETA` for the
+            paper's per-task values. Defaults to ``0.05`` (Hopper's).
+        policy_noise: ``sigma`` in action units. Defaults to ``0.2``.
+        noise_clip: ``c`` in action units. Defaults to ``0.5``.
+        importance_sampling: divide each weight by the density of its unclipped noise.
+            Defaults to ``False`` (the paper's setting).
+        loss_function: critic distance. Defaults to ``"l2"``.
+        delay_actor: keep target actors. Defaults to ``True``.
+        delay_qvalue: keep target critics. Defaults to ``True``.
+        separate_losses: train parameters the critics share with the actors by the actor loss
+            only. Defaults to ``False``.
+        reduction: ``"mean"`` (default), ``"sum"`` or ``"none"``.
+        use_prioritized_weights: weight the losses by ``priority_weight`` when present.
+
+    The output holds ``loss_actor`` (both actors' losses summed), ``loss_qvalue`` (both
+    critics' losses summed), ``target_value`` and ``next_state_value`` of shape
+    ``[2, *batch]`` (critic 1's and critic 2's), and the detached diagnostics of TD3 plus
+    ``effective_samples``, the mean Kish effective number of samples of the softmax weights.
+
+    .. note::
+        Deviations from the reference implementation:
+
+        * By default both pairs are updated at once on one batch. The reference trains pair 1
+          on one minibatch and then pair 2 on a fresh one, so that critic 2's target already
+          sees the target critic 1 that pass 1 moved. ``pair=`` gives that schedule.
+        * The priority written is ``max_i |Q_i(s, a) - y_i|`` (the reference has no
+          prioritized replay).
+
+    Examples:
+        >>> import torch
+        >>> from cc_torchrl.modules import make_deterministic_actor, make_qvalue
+        >>> from cc_torchrl.objectives import SD3Loss
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> spec = Bounded(-torch.ones(2), torch.ones(2), (2,))
+        >>> loss = SD3Loss(make_deterministic_actor(3, spec, hidden_sizes=(16,)),
+        ...                make_qvalue(3, 2, hidden_sizes=(16,)), action_spec=spec,
+        ...                num_samples=10, beta=0.1)
+        >>> data = TensorDict({
+        ...     "observation": torch.randn(4, 3), "action": spec.rand((4,)),
+        ...     ("next", "observation"): torch.randn(4, 3),
+        ...     ("next", "reward"): torch.randn(4, 1),
+        ...     ("next", "done"): torch.zeros(4, 1, dtype=torch.bool),
+        ...     ("next", "terminated"): torch.zeros(4, 1, dtype=torch.bool),
+        ... }, [4])
+        >>> out = loss(data)
+        >>> out["target_value"].shape
+        torch.Size([2, 4])
+
+    References:
+        Pan, Cai & Huang, "Softmax Deep Double Deterministic Policy Gradients", NeurIPS 2020.
+    """
+
+    out_keys = ["loss_actor", "loss_qvalue", "target_value", "next_state_value"]
+    _schedulable_buffers = frozenset({"policy_noise", "noise_clip"})
+    NUM_PAIRS = 2
+
+    def __init__(
+        self,
+        actor_network: TensorDictModule | Sequence[TensorDictModule],
+        qvalue_network: TensorDictModule | Sequence[TensorDictModule],
+        *,
+        action_spec: TensorSpec,
+        num_samples: int = 50,
+        beta: float = 0.05,
+        policy_noise: float | Tensor = 0.2,
+        noise_clip: float | Tensor = 0.5,
+        importance_sampling: bool = False,
+        loss_function: str = "l2",
+        delay_actor: bool = True,
+        delay_qvalue: bool = True,
+        separate_losses: bool = False,
+        reduction: str = "mean",
+        use_prioritized_weights: str | bool = "auto",
+    ) -> None:
+        owner = type(self).__name__
+        check_positive_int(f"{owner}: num_samples", num_samples)
+        check_non_negative(f"{owner}: beta", beta)
+        check_non_negative(f"{owner}: policy_noise", policy_noise)
+        check_non_negative(f"{owner}: noise_clip", noise_clip)
+        super().__init__(
+            actor_network,
+            qvalue_network,
+            num_actor_nets=self.NUM_PAIRS,
+            num_qvalue_nets=self.NUM_PAIRS,
+            action_spec=action_spec,
+            needs_bounds=True,
+            loss_function=loss_function,
+            delay_actor=delay_actor,
+            delay_qvalue=delay_qvalue,
+            separate_losses=separate_losses,
+            reduction=reduction,
+            use_prioritized_weights=use_prioritized_weights,
+        )
+        self.num_samples = num_samples
+        self.beta = float(beta)
+        self.importance_sampling = importance_sampling
+        as_buffer = lambda v: torch.as_tensor(v, dtype=self.action_low.dtype, device=self.action_low.device).clone()  # noqa: E731
+        self.register_buffer("policy_noise", as_buffer(policy_noise))
+        self.register_buffer("noise_clip", as_buffer(noise_clip))
+
+    def _pairs(self, pair: int | None) -> slice:
+        if pair is None:
+            return slice(None)
+        if pair not in (0, 1):
+            raise ValueError(f"pair={pair!r} is not supported; expected None, 0 or 1.")
+        return slice(pair, pair + 1)
+
+    def actions(self, tensordict: TensorDictBase, *, target: bool = False, pair: int | None = None) -> Tensor:
+        """Both actors' actions, ``[P, *batch, A]`` (``P = 2``, or 1 with ``pair``)."""
+        params = self.target_actor_network_params if target else self.actor_network_params
+        td = tensordict.select(*self.actor_network.in_keys, strict=False)
+        return self._actor_shared(td, params[self._pairs(pair)]).get(self.tensor_keys.action)
+
+    def actor_loss(self, tensordict: TensorDictBase, pair: int | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+        """``-sum_i Q_i(s, pi_i(s))``: each actor against its own critic, the critics fixed.
+
+        Args:
+            tensordict: a batch of transitions.
+            pair: ``None`` for both actors, ``0`` or ``1`` for one (the sequential schedule).
+
+        Returns:
+            ``(loss, metadata)``; metadata holds ``state_action_value_actor``.
+        """
+        pairs = self._pairs(pair)
+        action = self.actions(tensordict, pair=pair)
+        td = self._with_action(tensordict, action, leading=1)
+        q = self._q_values(td, self.critic_params[pairs].detach(), paired=True)
+        loss = self._reduce(-q.sum(0), tensordict)
+        return loss, {"state_action_value_actor": q.detach().mean()}
+
+    def value_loss(self, tensordict: TensorDictBase, pair: int | None = None) -> tuple[Tensor, dict[str, Tensor]]:
+        """Regression of critic ``i`` onto the softmax target of actor ``i``'s candidates.
+
+        Writes ``max_i |Q_i(s, a) - y_i|`` under the priority key.
+
+        Args:
+            tensordict: a batch of transitions.
+            pair: ``None`` for both critics, ``0`` or ``1`` for one (the sequential schedule).
+
+        Returns:
+            ``(loss, metadata)``; metadata holds ``target_value`` and ``next_state_value``
+            (``[P, *batch]``), ``effective_samples`` and the critic diagnostics.
+        """
+        pairs = self._pairs(pair)
+        with torch.no_grad():
+            next_td = self._next_inputs(tensordict)
+            mu = self.actions(next_td, target=True, pair=pair)  # [P, *B, A]
+            candidates, noise = F.smoothed_candidates(
+                mu, self.num_samples, self.policy_noise, self.noise_clip, self.action_low, self.action_high
+            )  # [P, *B, K, A]
+            # one call: both target critics score every pair's K candidates -> [2, P, *B, K]
+            scores = self._q_values(self._with_action(next_td, candidates, leading=1), self.target_critic_params)
+            q = scores.amin(0)
+            log_density = F.gaussian_log_density(noise, self.policy_noise) if self.importance_sampling else None
+            weights = F.softmax_weights(q, self.beta, log_density)
+            next_value = (weights * q).sum(-1)  # [P, *B]
+            target = self._bellman_target(tensordict, next_value)
+        pred = self._q_values(tensordict, self.critic_params[pairs])  # critic i on (s, a): [P, *B]
+        loss, td_error = self._critic_loss(tensordict, pred, target)
+        metadata = self._critic_diagnostics(pred, target, td_error)
+        metadata.update(
+            target_value=target,
+            next_state_value=next_value,
+            effective_samples=F.effective_sample_size(weights).mean(),
+        )
+        return loss, metadata
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Both pairs' losses, computed at once, and their diagnostics.
+
+        Args:
+            tensordict: a batch of transitions.
+
+        Returns:
+            A tensordict with ``loss_actor``, ``loss_qvalue``, ``target_value``,
+            ``next_state_value`` and the detached diagnostics.
+        """
+        loss_qvalue, value_meta = self.value_loss(tensordict)
+        loss_actor, actor_meta = self.actor_loss(tensordict)
+        return TensorDict({"loss_actor": loss_actor, "loss_qvalue": loss_qvalue, **value_meta, **actor_meta}, [])
+
+
+class SD3Policy(TensorDictModuleBase):
+    """Acts by the SD3 rule: ``pi_1(s)`` if ``Q_1(s, pi_1(s)) >= Q_2(s, pi_2(s))``, else ``pi_2(s)``.
+
+    It reads the loss's live parameters, so it always acts with the networks being trained.
+    Wrap it with :class:`~torchrl.modules.AdditiveGaussianModule` (in a
+    :class:`~tensordict.nn.TensorDictSequential`) for exploration.
+
+    Args:
+        loss: the :class:`SD3Loss` whose actors and critics to use.
+
+    Examples:
+        >>> import torch
+        >>> from cc_torchrl.modules import make_deterministic_actor, make_qvalue
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> spec = Bounded(-torch.ones(2), torch.ones(2), (2,))
+        >>> loss = SD3Loss(make_deterministic_actor(3, spec, hidden_sizes=(16,)),
+        ...                make_qvalue(3, 2, hidden_sizes=(16,)), action_spec=spec)
+        >>> policy = SD3Policy(loss)
+        >>> policy(TensorDict({"observation": torch.randn(5, 3)}, [5]))["action"].shape
+        torch.Size([5, 2])
+    """
+
+    def __init__(self, loss: SD3Loss) -> None:
+        super().__init__()
+        self.__dict__["loss"] = loss  # shared, not owned: no second copy of the parameters
+        self.in_keys = list(loss.actor_network.in_keys)
+        self.out_keys = [loss.tensor_keys.action]
+
+    @property
+    def action_key(self) -> NestedKey:
+        """The key the action is written under."""
+        return self.loss.tensor_keys.action
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write the chosen action into ``tensordict``."""
+        loss = self.loss
+        actions = loss.actions(tensordict)  # [2, *B, A]
+        td = loss._with_action(tensordict, actions, leading=1)
+        q = loss._q_values(td, loss.critic_params.detach(), paired=True)  # [2, *B]
+        take_first = (q[0] >= q[1]).unsqueeze(-1)
+        tensordict.set(self.action_key, torch.where(take_first, actions[0], actions[1]))
+        return tensordict
+
+
+class PairSoftUpdate(SoftUpdate):
+    """:class:`~torchrl.objectives.SoftUpdate` that can move one SD3 pair's targets only.
+
+    ``step()`` moves every target; ``step(pair=i)`` moves actor ``i``'s and critic ``i``'s
+    targets only, as the reference's sequential schedule does after each pass.
+
+    Examples:
+        >>> import torch
+        >>> from cc_torchrl.modules import make_deterministic_actor, make_qvalue
+        >>> from torchrl.data import Bounded
+        >>> spec = Bounded(-torch.ones(2), torch.ones(2), (2,))
+        >>> loss = SD3Loss(make_deterministic_actor(3, spec, hidden_sizes=(16,)),
+        ...                make_qvalue(3, 2, hidden_sizes=(16,)), action_spec=spec)
+        >>> updater = PairSoftUpdate(loss, tau=0.005)
+        >>> updater.step(pair=0)
+    """
+
+    _pair: int | None = None
+
+    def step(self, pair: int | None = None) -> None:  # noqa: D102
+        if pair not in (None, 0, 1):
+            raise ValueError(f"pair={pair!r} is not supported; expected None, 0 or 1.")
+        self._pair = pair
+        try:
+            super().step()
+        finally:
+            self._pair = None
+
+    def _step(self, p_source, p_target) -> None:
+        if self._pair is None:
+            super()._step(p_source, p_target)
+        else:
+            p_target.data[self._pair].lerp_(p_source.data[self._pair], 1 - self.eps)

@@ -1,0 +1,182 @@
+"""TD3 (Fujimoto, van Hoof & Meger, 2018)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule, dispatch
+from torch import Tensor
+from torchrl.data.tensor_specs import TensorSpec
+
+from cc_torchrl.objectives import functional as F
+from cc_torchrl.objectives.common import ActorCriticLoss, check_non_negative
+
+__all__ = ["TD3Loss"]
+
+
+class TD3Loss(ActorCriticLoss):
+    r"""Twin Delayed DDPG loss: clipped double-Q, target policy smoothing, delayed actor.
+
+    .. math::
+
+        a' = \mathrm{clip}(\pi^-(s') + \mathrm{clip}(\epsilon, -c, c), low, high),
+        \quad \epsilon \sim \mathcal{N}(0, \sigma^2)
+
+        y = r + \gamma (1 - \mathrm{term}) \min_i Q_i^-(s', a'), \qquad
+        L_Q = \sum_i (Q_i(s, a) - y)^2, \qquad L_\pi = -Q_1(s, \pi(s)).
+
+    Delayed policy updates belong to the training loop: call :meth:`value_loss` every step
+    and :meth:`actor_loss` (and the target update) every ``d`` steps. :meth:`value_loss`
+    writes the priority itself, so delayed updates and prioritized replay go together.
+
+    Args:
+        actor_network: deterministic actor writing the action under the ``action`` key.
+        qvalue_network: one critic (the others are independent re-initialisations) or a list
+            of ``num_qvalue_nets`` critics.
+
+    Keyword Args:
+        action_spec: the bounded action spec; its per-dimension bounds clip the smoothed
+            target action. Required.
+        num_qvalue_nets: number of critics. Defaults to ``2``.
+        policy_noise: ``sigma``, standard deviation of the target smoothing noise, in action
+            units (a scalar or one value per action dimension). Defaults to ``0.2``.
+        noise_clip: ``c``, clip of the smoothing noise, in action units. Defaults to ``0.5``.
+        loss_function: critic distance. Defaults to ``"l2"`` as in the paper; TorchRL's
+            ``TD3Loss`` defaults to ``"smooth_l1"``.
+        delay_actor: keep a target actor. Defaults to ``True``.
+        delay_qvalue: keep target critics. Defaults to ``True``.
+        separate_losses: train parameters the critics share with the actor by the actor loss
+            only. Defaults to ``False``.
+        reduction: ``"mean"`` (default), ``"sum"`` or ``"none"``.
+        use_prioritized_weights: weight the losses by ``priority_weight`` when present.
+
+    The output holds ``loss_actor``, ``loss_qvalue``, ``target_value`` and
+    ``next_state_value`` (one value per sample), and the detached diagnostics ``q_mean``,
+    ``q_max``, ``q_min``, ``q_gap`` (mean spread of the ensemble), ``target_mean``,
+    ``td_error_mean``, ``state_action_value_actor``.
+
+    .. note::
+        Deviations from the paper: none in the loss. The priority written is
+        ``max_i |Q_i(s, a) - y|``; TorchRL writes the squared error, and only from ``forward``.
+
+    Examples:
+        >>> import torch
+        >>> from cc_torchrl.modules import make_deterministic_actor, make_qvalue
+        >>> from cc_torchrl.objectives import TD3Loss
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> spec = Bounded(-torch.ones(2), torch.ones(2), (2,))
+        >>> loss = TD3Loss(make_deterministic_actor(3, spec, hidden_sizes=(16,)),
+        ...                make_qvalue(3, 2, hidden_sizes=(16,)), action_spec=spec)
+        >>> data = TensorDict({
+        ...     "observation": torch.randn(4, 3), "action": spec.rand((4,)),
+        ...     ("next", "observation"): torch.randn(4, 3),
+        ...     ("next", "reward"): torch.randn(4, 1),
+        ...     ("next", "done"): torch.zeros(4, 1, dtype=torch.bool),
+        ...     ("next", "terminated"): torch.zeros(4, 1, dtype=torch.bool),
+        ... }, [4])
+        >>> loss_qvalue, meta = loss.value_loss(data)   # every step
+        >>> loss_actor, _ = loss.actor_loss(data)       # every d steps
+        >>> meta["target_value"].shape
+        torch.Size([4])
+
+    References:
+        Fujimoto, van Hoof & Meger, "Addressing Function Approximation Error in Actor-Critic
+        Methods", ICML 2018.
+    """
+
+    out_keys = ["loss_actor", "loss_qvalue", "target_value", "next_state_value"]
+    _schedulable_buffers = frozenset({"policy_noise", "noise_clip"})
+
+    def __init__(
+        self,
+        actor_network: TensorDictModule,
+        qvalue_network: TensorDictModule | Sequence[TensorDictModule],
+        *,
+        action_spec: TensorSpec,
+        num_qvalue_nets: int = 2,
+        policy_noise: float | Tensor = 0.2,
+        noise_clip: float | Tensor = 0.5,
+        loss_function: str = "l2",
+        delay_actor: bool = True,
+        delay_qvalue: bool = True,
+        separate_losses: bool = False,
+        reduction: str = "mean",
+        use_prioritized_weights: str | bool = "auto",
+    ) -> None:
+        owner = type(self).__name__
+        check_non_negative(f"{owner}: policy_noise", policy_noise)
+        check_non_negative(f"{owner}: noise_clip", noise_clip)
+        super().__init__(
+            actor_network,
+            qvalue_network,
+            num_actor_nets=None,
+            num_qvalue_nets=num_qvalue_nets,
+            action_spec=action_spec,
+            needs_bounds=True,
+            loss_function=loss_function,
+            delay_actor=delay_actor,
+            delay_qvalue=delay_qvalue,
+            separate_losses=separate_losses,
+            reduction=reduction,
+            use_prioritized_weights=use_prioritized_weights,
+        )
+        self.register_buffer("policy_noise", self._noise_buffer(policy_noise))
+        self.register_buffer("noise_clip", self._noise_buffer(noise_clip))
+
+    def _noise_buffer(self, value: float | Tensor) -> Tensor:
+        return torch.as_tensor(value, dtype=self.action_low.dtype, device=self.action_low.device).clone()
+
+    def actor_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
+        """``-Q_1(s, pi(s))``, the critics held fixed.
+
+        Returns:
+            ``(loss, metadata)``; metadata holds ``state_action_value_actor``.
+        """
+        action = self._act(tensordict, self.actor_network_params)
+        first_critic = self.critic_params[0].detach()
+        td = self._with_action(tensordict, action)
+        with first_critic.to_module(self.critic, preserve_module_state=False):
+            q = self.critic(td).get(self.tensor_keys.state_action_value).squeeze(-1)
+        loss = self._reduce(-q, tensordict)
+        return loss, {"state_action_value_actor": q.detach().mean()}
+
+    def value_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
+        """Regression of every critic onto the clipped double-Q target of smoothed actions.
+
+        Writes ``max_i |Q_i(s, a) - y|`` under the priority key.
+
+        Returns:
+            ``(loss, metadata)``; metadata holds ``target_value`` and ``next_state_value`` per
+            sample and the critic diagnostics.
+        """
+        with torch.no_grad():
+            next_td = self._next_inputs(tensordict)
+            mu = self._act(next_td, self.target_actor_network_params)
+            noise = torch.randn_like(mu) * self.policy_noise
+            next_action = F.smoothed_target_action(mu, noise, self.noise_clip, self.action_low, self.action_high)
+            next_q = self._q_values(self._with_action(next_td, next_action), self.target_critic_params)
+            next_value = next_q.amin(0)
+            target = self._bellman_target(tensordict, next_value)
+        pred = self._q_values(tensordict, self.critic_params)
+        loss, td_error = self._critic_loss(tensordict, pred, target)
+        metadata = self._critic_diagnostics(pred, target, td_error)
+        metadata.update(target_value=target, next_state_value=next_value)
+        return loss, metadata
+
+    @dispatch
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Both TD3 losses (the actor's computed every call) and their diagnostics.
+
+        Args:
+            tensordict: a batch of transitions.
+
+        Returns:
+            A tensordict with ``loss_actor``, ``loss_qvalue``, ``target_value``,
+            ``next_state_value`` and the detached diagnostics.
+        """
+        loss_qvalue, value_meta = self.value_loss(tensordict)
+        loss_actor, actor_meta = self.actor_loss(tensordict)
+        return TensorDict({"loss_actor": loss_actor, "loss_qvalue": loss_qvalue, **value_meta, **actor_meta}, [])
