@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 from tensordict.nn import NormalParamExtractor, TensorDictModule, TensorDictSequential
+from tensordict.utils import NestedKey
 from torch import nn
 from torchrl.data.tensor_specs import TensorSpec
 from torchrl.modules import MLP, ProbabilisticActor, TanhModule, TanhNormal, ValueOperator
@@ -53,8 +54,12 @@ def make_deterministic_actor(
     *,
     hidden_sizes: Sequence[int] = (256, 256),
     activation: str = "relu",
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
 ) -> TensorDictSequential:
     """A deterministic actor ``observation -> action``, squashed into the spec's bounds by tanh.
+
+    The bounds are per action dimension: ``low + (high - low) (tanh(x) + 1) / 2``.
 
     Examples:
         >>> import torch
@@ -65,11 +70,11 @@ def make_deterministic_actor(
         >>> actor(TensorDict({"observation": torch.randn(5, 3)}, [5]))["action"].shape
         torch.Size([5, 2])
     """
-    low, high = action_bounds(action_spec, "action", "make_deterministic_actor")
+    low, high = action_bounds(action_spec, action_key, "make_deterministic_actor")
     net = _mlp(obs_dim, low.numel(), hidden_sizes, activation)
     return TensorDictSequential(
-        TensorDictModule(net, in_keys=["observation"], out_keys=["action_preactivation"]),
-        TanhModule(in_keys=["action_preactivation"], out_keys=["action"], low=low, high=high),
+        TensorDictModule(net, in_keys=[observation_key], out_keys=["action_preactivation"]),
+        TanhModule(in_keys=["action_preactivation"], out_keys=[action_key], low=low, high=high),
     )
 
 
@@ -79,6 +84,8 @@ def make_tanh_normal_actor(
     *,
     hidden_sizes: Sequence[int] = (256, 256),
     activation: str = "relu",
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
 ) -> ProbabilisticActor:
     """A tanh-squashed Gaussian actor (SAC), writing ``loc``, ``scale`` and ``action``.
 
@@ -94,11 +101,12 @@ def make_tanh_normal_actor(
         >>> actor(TensorDict({"observation": torch.randn(5, 3)}, [5]))["action"].shape
         torch.Size([5, 2])
     """
-    low, high = action_bounds(action_spec, "action", "make_tanh_normal_actor")
+    low, high = action_bounds(action_spec, action_key, "make_tanh_normal_actor")
     net = nn.Sequential(_mlp(obs_dim, 2 * low.numel(), hidden_sizes, activation), NormalParamExtractor())
     return ProbabilisticActor(
-        TensorDictModule(net, in_keys=["observation"], out_keys=["loc", "scale"]),
+        TensorDictModule(net, in_keys=[observation_key], out_keys=["loc", "scale"]),
         in_keys=["loc", "scale"],
+        out_keys=[action_key],
         spec=action_spec,
         distribution_class=TanhNormal,
         distribution_kwargs={"low": low, "high": high},
@@ -111,6 +119,9 @@ def make_qvalue(
     *,
     hidden_sizes: Sequence[int] = (256, 256),
     activation: str = "relu",
+    observation_key: NestedKey = "observation",
+    action_key: NestedKey = "action",
+    value_key: NestedKey = "state_action_value",
 ) -> ValueOperator:
     """A critic ``(observation, action) -> state_action_value``.
 
@@ -123,4 +134,4 @@ def make_qvalue(
         torch.Size([5, 1])
     """
     net = _mlp(obs_dim + action_dim, 1, hidden_sizes, activation)
-    return ValueOperator(net, in_keys=["observation", "action"])
+    return ValueOperator(net, in_keys=[observation_key, action_key], out_keys=[value_key])

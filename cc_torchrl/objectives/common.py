@@ -180,6 +180,9 @@ class ActorCriticLoss(LossModule):
 
         actor_network = self._as_members(actor_network, num_actor_nets, "actor_network")
         critic_network = self._as_members(critic_network, num_qvalue_nets, self.critic_name)
+        # a one-member ensemble keeps unstacked parameters: TorchRL's conversion would expand
+        # a stack of one into non-trainable views
+        self._stacked_critic = num_qvalue_nets > 1
         self.convert_to_functional(
             actor_network, "actor_network", num_actor_nets, create_target_params=delay_actor
         )
@@ -190,7 +193,7 @@ class ActorCriticLoss(LossModule):
         self.convert_to_functional(
             critic_network,
             self.critic_name,
-            num_qvalue_nets,
+            num_qvalue_nets if self._stacked_critic else None,
             create_target_params=delay_qvalue,
             compare_against=policy_params,
         )
@@ -211,10 +214,7 @@ class ActorCriticLoss(LossModule):
         if isinstance(network, (list, tuple)):
             if count is None or len(network) != count:
                 raise ValueError(f"{name}: got a list of {len(network)} modules, expected {count}.")
-            return list(network)
-        if count == 1:
-            # a list of one keeps the module's own values instead of resampling them
-            return [network]
+            return network[0] if count == 1 else list(network)
         return network
 
     def _make_vmap(self) -> None:
@@ -363,8 +363,17 @@ class ActorCriticLoss(LossModule):
         input carries the ensemble dimension in front and critic ``e`` scores slice ``e``.
         """
         td = tensordict.select(*self.critic.in_keys, strict=False)
+        if not self._stacked_critic:
+            return self._critic_member_values(td, params).unsqueeze(0)
         call = self._critic_paired if paired else self._critic_shared
         return call(td, params).get(self.tensor_keys.state_action_value).squeeze(-1)
+
+    def _critic_member_values(self, tensordict: TensorDictBase, params: TensorDictBase, member: int = 0) -> Tensor:
+        """Q values of one ensemble member, ``[*batch]``."""
+        if self._stacked_critic:
+            params = params[member]
+        with params.to_module(self.critic, preserve_module_state=False):
+            return self.critic(tensordict).get(self.tensor_keys.state_action_value).squeeze(-1)
 
     def _critic_loss(
         self, tensordict: TensorDictBase, pred: Tensor, target: Tensor

@@ -41,8 +41,9 @@ class DDPGLoss(ActorCriticLoss):
             (``"auto"``, default, or ``True``), or never (``False``).
         action_spec: optional; DDPG does not need the action bounds.
 
-    The output holds ``loss_actor``, ``loss_value`` and detached diagnostics: ``q_mean``,
-    ``q_max``, ``q_min``, ``target_mean``, ``td_error_mean``. ``forward`` and
+    The output holds ``loss_actor``, ``loss_value``, ``target_value`` and
+    ``next_state_value`` (one value per sample) and detached diagnostics: ``q_mean``,
+    ``q_max``, ``q_min``, ``target_mean``, ``td_error_mean``, ``state_action_value_actor``. ``forward`` and
     :meth:`value_loss` write ``|Q - y|`` into the input under the priority key.
 
     .. note::
@@ -79,7 +80,7 @@ class DDPGLoss(ActorCriticLoss):
     """
 
     critic_name = "value_network"
-    out_keys = ["loss_actor", "loss_value"]
+    out_keys = ["loss_actor", "loss_value", "target_value", "next_state_value"]
 
     def __init__(
         self,
@@ -127,7 +128,8 @@ class DDPGLoss(ActorCriticLoss):
         Writes ``|Q(s, a) - y|`` under the priority key.
 
         Returns:
-            ``(loss, metadata)``; metadata holds the critic diagnostics.
+            ``(loss, metadata)``; metadata holds ``target_value`` and ``next_state_value`` per
+            sample and the critic diagnostics.
         """
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
@@ -137,7 +139,7 @@ class DDPGLoss(ActorCriticLoss):
         pred = self._q_values(tensordict, self.critic_params)
         loss, td_error = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
-        metadata["next_state_value"] = next_value.mean()
+        metadata.update(target_value=target, next_state_value=next_value)
         return loss, metadata
 
     @dispatch

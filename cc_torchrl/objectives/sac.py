@@ -59,9 +59,9 @@ class SACLoss(ActorCriticLoss):
         use_prioritized_weights: weight the losses by ``priority_weight`` when present.
 
     The output holds ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha``,
-    ``entropy`` (``-log pi`` averaged over the batch), ``log_std_mean`` (the actor's mean
-    log standard deviation, when its distribution exposes ``scale``) and the critic
-    diagnostics.
+    ``target_value`` and ``next_state_value`` (one value per sample), ``entropy``
+    (``-log pi`` averaged over the batch), ``log_std_mean`` (the actor's mean log standard
+    deviation, when its distribution exposes ``scale``) and the critic diagnostics.
 
     .. note::
         Deviations from the paper: none in the loss. As in TorchRL, ``loss_alpha`` takes the

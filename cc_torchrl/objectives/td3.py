@@ -136,10 +136,7 @@ class TD3Loss(ActorCriticLoss):
             ``(loss, metadata)``; metadata holds ``state_action_value_actor``.
         """
         action = self._act(tensordict, self.actor_network_params)
-        first_critic = self.critic_params[0].detach()
-        td = self._with_action(tensordict, action)
-        with first_critic.to_module(self.critic, preserve_module_state=False):
-            q = self.critic(td).get(self.tensor_keys.state_action_value).squeeze(-1)
+        q = self._critic_member_values(self._with_action(tensordict, action), self.critic_params.detach(), 0)
         loss = self._reduce(-q, tensordict)
         return loss, {"state_action_value_actor": q.detach().mean()}
 
