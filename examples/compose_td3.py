@@ -59,8 +59,8 @@ def main(argv: list[str] | None = None) -> float:
     loss = TD3Loss(actor, critic, action_spec=spec, policy_noise=0.2 * scale, noise_clip=0.5 * scale)
     loss.make_value_estimator(gamma=0.99)
     target_updater = SoftUpdate(loss, tau=0.005)
-    critic_optim = torch.optim.Adam(loss.qvalue_network_params.values(True, True), lr=3e-4)
-    actor_optim = torch.optim.Adam(loss.actor_network_params.values(True, True), lr=3e-4)
+    critic_optim = torch.optim.Adam(loss.qvalue_network_params.parameters(), lr=3e-4)
+    actor_optim = torch.optim.Adam(loss.actor_network_params.parameters(), lr=3e-4)
 
     # the loss trains the actor's own parameters, so the collector's policy is always current
     exploration = TensorDictSequential(

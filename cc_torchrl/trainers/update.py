@@ -1,0 +1,151 @@
+"""One gradient step: sample, losses, backward, optimizers, policy delay, priorities, targets."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import TensorDictReplayBuffer
+from torchrl.objectives.utils import TargetNetUpdater
+
+from cc_torchrl.objectives import PairSoftUpdate, SACLoss, SD3Loss
+from cc_torchrl.objectives.common import ActorCriticLoss
+
+__all__ = ["UpdateStep"]
+
+
+class UpdateStep:
+    """One update of an off-policy actor-critic, the same for all four losses.
+
+    Each call samples a batch, steps the critics on :meth:`value_loss`, writes the TD errors
+    back to a prioritized buffer, and every ``policy_delay`` calls steps the actor (and SAC's
+    temperature) and moves the targets. TD3's delayed policy update is ``policy_delay=2``:
+    the actor and the targets move only on actor steps.
+
+    With ``sequential=True`` (SD3 only) a call runs the reference's schedule: pair 1 on one
+    batch, then pair 2 on a fresh batch, each pass moving its own targets.
+
+    Args:
+        loss: the loss module.
+        optimizers: ``{"critic": ..., "actor": ..., "alpha": ...}`` (``alpha`` optional).
+        target_updater: TorchRL's ``SoftUpdate`` / ``HardUpdate`` (or ``PairSoftUpdate``).
+
+    Keyword Args:
+        policy_delay: critic updates per actor update.
+        max_grad_norm: clip each network's gradient norm to this; ``None`` for no clipping.
+        sequential: SD3's pair-by-pair schedule.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.data import Bounded
+        >>> from torchrl.objectives import SoftUpdate
+        >>> from cc_torchrl.data import make_replay_buffer
+        >>> from cc_torchrl.modules import make_deterministic_actor, make_qvalue
+        >>> from cc_torchrl.objectives import TD3Loss
+        >>> from tensordict import TensorDict
+        >>> spec = Bounded(-torch.ones(1), torch.ones(1), (1,))
+        >>> loss = TD3Loss(make_deterministic_actor(2, spec, hidden_sizes=(8,)),
+        ...                make_qvalue(2, 1, hidden_sizes=(8,)), action_spec=spec)
+        >>> optimizers = {"critic": torch.optim.Adam(loss.qvalue_network_params.parameters()),
+        ...               "actor": torch.optim.Adam(loss.actor_network_params.parameters())}
+        >>> step = UpdateStep(loss, optimizers, SoftUpdate(loss, tau=0.005), policy_delay=2)
+        >>> rb = make_replay_buffer(size=100, batch_size=8)
+        >>> _ = rb.extend(TensorDict({
+        ...     "observation": torch.randn(32, 2), "action": spec.rand((32,)),
+        ...     ("next", "observation"): torch.randn(32, 2), ("next", "reward"): torch.randn(32, 1),
+        ...     ("next", "done"): torch.zeros(32, 1, dtype=torch.bool),
+        ...     ("next", "terminated"): torch.zeros(32, 1, dtype=torch.bool)}, [32]))
+        >>> metrics = step(rb)
+        >>> "loss_actor" in metrics.keys(), "loss_actor" in step(rb).keys()
+        (False, True)
+    """
+
+    def __init__(
+        self,
+        loss: ActorCriticLoss,
+        optimizers: dict[str, torch.optim.Optimizer],
+        target_updater: TargetNetUpdater,
+        *,
+        policy_delay: int = 1,
+        max_grad_norm: float | None = None,
+        sequential: bool = False,
+    ) -> None:
+        if isinstance(policy_delay, bool) or not isinstance(policy_delay, int) or policy_delay < 1:
+            raise ValueError(f"loss.policy_delay={policy_delay!r} is not supported; expected an integer >= 1.")
+        if max_grad_norm is not None and not max_grad_norm > 0:
+            raise ValueError(f"optim.max_grad_norm={max_grad_norm!r} is not supported; expected null or > 0.")
+        if sequential and not isinstance(loss, SD3Loss):
+            raise ValueError(f"loss.sequential=true is SD3's schedule; {type(loss).__name__} has no pairs.")
+        self.loss = loss
+        self.optimizers = optimizers
+        self.target_updater = target_updater
+        self.policy_delay = policy_delay
+        self.max_grad_norm = max_grad_norm
+        self.sequential = sequential
+        self.num_updates = 0
+
+    def state_dict(self) -> dict:
+        """Optimizer states, the update counter and the target updater's progress."""
+        return {
+            "num_updates": self.num_updates,
+            "optimizers": {k: opt.state_dict() for k, opt in self.optimizers.items()},
+            "target_updater": self.target_updater.state_dict(),
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what :meth:`state_dict` saved."""
+        self.num_updates = state["num_updates"]
+        for key, opt in self.optimizers.items():
+            opt.load_state_dict(state["optimizers"][key])
+        self.target_updater.load_state_dict(state["target_updater"])
+
+    def _optimize(self, name: str, loss: torch.Tensor) -> torch.Tensor | None:
+        optimizer = self.optimizers[name]
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = None
+        if self.max_grad_norm is not None:
+            params = [p for group in optimizer.param_groups for p in group["params"]]
+            grad_norm = torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+        optimizer.step()
+        return grad_norm
+
+    def _pass(self, buffer: TensorDictReplayBuffer, batch: TensorDictBase, pair: int | None, actor_step: bool) -> dict:
+        kwargs = {} if pair is None else {"pair": pair}
+        loss_qvalue, metrics = self.loss.value_loss(batch, **kwargs)
+        self._optimize("critic", loss_qvalue)
+        if "priority_weight" in batch.keys():  # sampled from a prioritized buffer
+            buffer.update_tensordict_priority(batch)
+        metrics = {k: v for k, v in metrics.items() if v.ndim == 0}
+        metrics[self._critic_key] = loss_qvalue.detach()
+        if actor_step:
+            loss_actor, actor_metrics = self.loss.actor_loss(batch, **kwargs)
+            log_prob = actor_metrics.pop("log_prob", None)
+            self._optimize("actor", loss_actor)
+            metrics.update(actor_metrics, loss_actor=loss_actor.detach())
+            if isinstance(self.loss, SACLoss):
+                loss_alpha, alpha_metrics = self.loss.alpha_loss(log_prob, batch)
+                if "alpha" in self.optimizers:
+                    self._optimize("alpha", loss_alpha)
+                metrics.update(alpha_metrics, loss_alpha=loss_alpha.detach())
+            if isinstance(self.target_updater, PairSoftUpdate):
+                self.target_updater.step(pair=pair)
+        return metrics
+
+    @property
+    def _critic_key(self) -> str:
+        return "loss_value" if self.loss.critic_name == "value_network" else "loss_qvalue"
+
+    def __call__(self, buffer: TensorDictReplayBuffer) -> TensorDict:
+        """Run one update on batches sampled from ``buffer``; returns detached scalar metrics."""
+        self.num_updates += 1
+        actor_step = self.num_updates % self.policy_delay == 0
+        if self.sequential:
+            metrics = {}
+            for pair in (0, 1):
+                for key, value in self._pass(buffer, buffer.sample(), pair, actor_step).items():
+                    metrics[key] = metrics[key] + value if key.startswith("loss_") and key in metrics else value
+        else:
+            metrics = self._pass(buffer, buffer.sample(), None, actor_step)
+        if actor_step and not isinstance(self.target_updater, PairSoftUpdate):
+            self.target_updater.step()
+        return TensorDict(metrics, [])

@@ -1,0 +1,5 @@
+defaults:
+  - base_collector
+  - _self_
+
+name: sync

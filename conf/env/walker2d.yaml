@@ -1,0 +1,6 @@
+defaults:
+  - base_env
+  - _self_
+
+name: Walker2d-v5
+default_frames: 1000000

@@ -1,0 +1,5 @@
+defaults:
+  - base_sd3
+  - _self_
+
+# Pan et al. (2020): K = 50 candidates; beta null takes the paper's per-task value.

@@ -1,0 +1,7 @@
+defaults:
+  - base_network
+  - _self_
+
+# the TD3, SD3 and DDPG papers' networks
+hidden_sizes: [400, 300]
+activation: relu

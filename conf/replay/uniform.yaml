@@ -1,0 +1,5 @@
+defaults:
+  - base_replay
+  - _self_
+
+name: uniform

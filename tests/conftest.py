@@ -1,0 +1,33 @@
+from hydra import compose, initialize_config_module
+
+from cc_torchrl.configs import register_configs
+
+register_configs()
+
+#: Overrides that shrink any run to a smoke test: a few hundred frames, tiny networks.
+TINY = [
+    "collector.total_frames=300",
+    "collector.frames_per_batch=50",
+    "collector.init_random_frames=100",
+    "optim.batch_size=32",
+    "network.hidden_sizes=[32,32]",
+    "eval.every=150",
+    "eval.episodes=1",
+    "env.max_episode_steps=50",
+    "checkpoint.every=150",
+    "logger.every=100",
+    "replay.size=1000",
+    "loss.num_samples=8",
+]
+
+
+def compose_config(overrides=()):
+    """Compose ``conf/config.yaml`` with ``overrides`` exactly as cc-train would."""
+    with initialize_config_module(config_module="cc_torchrl.conf", version_base="1.3"):
+        return compose("config", overrides=list(overrides))
+
+
+def tiny(overrides=(), loss="sac"):
+    """A tiny run's overrides; ``loss.num_samples`` only where the loss has it."""
+    keys = [o for o in TINY if loss == "sd3" or not o.startswith("loss.num_samples")]
+    return [f"loss={loss}", *keys, *overrides]

@@ -1,0 +1,90 @@
+"""The update step: policy delay, priorities, SD3's sequential schedule."""
+
+import pytest
+import torch
+from torchrl.objectives import SoftUpdate
+
+from cc_torchrl.data import make_replay_buffer
+from cc_torchrl.objectives import PairSoftUpdate, SACLoss, SD3Loss, TD3Loss
+from cc_torchrl.trainers import UpdateStep
+from cc_torchrl.trainers.builders import build_optimizers
+from tests.objectives.helpers import SPEC, critics, deterministic_actor, make_batch, stochastic_actor
+
+OPTIM = {"lr": 1e-3, "actor_lr": None, "critic_lr": None, "alpha_lr": None, "critic_weight_decay": 0.0}
+
+
+def filled_buffer(kind="uniform"):
+    rb = make_replay_buffer(kind, size=256, batch_size=16)
+    rb.extend(make_batch(128, seed=1))
+    return rb
+
+
+def snapshot(params):
+    return params.detach().clone()
+
+
+def changed(before, after):
+    return not all(torch.equal(a, b) for a, b in zip(before.values(True, True), after.values(True, True), strict=True))
+
+
+def test_policy_delay_moves_actor_and_targets_only_on_actor_steps():
+    loss = TD3Loss(deterministic_actor(), critics(2), action_spec=SPEC)
+    step = UpdateStep(loss, build_optimizers(loss, OPTIM), SoftUpdate(loss, tau=0.1), policy_delay=2)
+    rb = filled_buffer()
+    actor, target, critic = (snapshot(p) for p in (
+        loss.actor_network_params, loss.target_qvalue_network_params, loss.qvalue_network_params))
+    metrics = step(rb)
+    assert "loss_actor" not in metrics.keys() and "loss_qvalue" in metrics.keys()
+    assert changed(critic, loss.qvalue_network_params)
+    assert not changed(actor, loss.actor_network_params)
+    assert not changed(target, loss.target_qvalue_network_params)
+    metrics = step(rb)
+    assert "loss_actor" in metrics.keys()
+    assert changed(actor, loss.actor_network_params)
+    assert changed(target, loss.target_qvalue_network_params)
+
+
+def test_prioritized_buffer_priorities_follow_the_td_error():
+    loss = TD3Loss(deterministic_actor(), critics(2), action_spec=SPEC)
+    step = UpdateStep(loss, build_optimizers(loss, OPTIM), SoftUpdate(loss, tau=0.1), policy_delay=2)
+    rb = filled_buffer("prioritized")
+    before = torch.tensor([rb.sampler._sum_tree[i] for i in range(128)])
+    step(rb)  # a critic-only step: the priorities must move all the same
+    after = torch.tensor([rb.sampler._sum_tree[i] for i in range(128)])
+    assert (before != after).any()
+    assert (before == before[0]).all(), "fresh entries start at one common priority"
+
+
+def test_sac_steps_the_temperature():
+    loss = SACLoss(stochastic_actor(), critics(2), action_spec=SPEC)
+    step = UpdateStep(loss, build_optimizers(loss, OPTIM), SoftUpdate(loss, tau=0.1))
+    before = loss.log_alpha.detach().clone()
+    metrics = step(filled_buffer())
+    assert {"loss_alpha", "alpha", "entropy"} <= set(metrics.keys())
+    assert not torch.equal(before, loss.log_alpha.detach())
+
+
+def test_sd3_sequential_runs_pair_one_then_pair_two_on_fresh_batches():
+    loss = SD3Loss(deterministic_actor(), critics(1)[0], action_spec=SPEC, num_samples=4)
+    updater = PairSoftUpdate(loss, tau=0.1)
+    pairs, batches = [], []
+    original = updater.step
+    updater.step = lambda pair=None: (pairs.append(pair), original(pair=pair))
+    step = UpdateStep(loss, build_optimizers(loss, OPTIM), updater, sequential=True)
+    rb = filled_buffer()
+    sample = rb.sample
+    rb.sample = lambda: batches.append(sample()) or batches[-1]
+    step(rb)
+    assert pairs == [0, 1]
+    assert len(batches) == 2 and not torch.equal(batches[0]["index"], batches[1]["index"])
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [({"policy_delay": 0}, "policy_delay=0"), ({"max_grad_norm": -1.0}, "max_grad_norm=-1.0"),
+     ({"sequential": True}, "sequential=true")],
+)
+def test_bad_settings_are_named(kwargs, match):
+    loss = TD3Loss(deterministic_actor(), critics(2), action_spec=SPEC)
+    with pytest.raises(ValueError, match=match):
+        UpdateStep(loss, build_optimizers(loss, OPTIM), SoftUpdate(loss, tau=0.1), **kwargs)
