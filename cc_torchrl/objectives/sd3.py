@@ -285,7 +285,10 @@ class SD3Policy(TensorDictModuleBase):
 
     def __init__(self, loss: SD3Loss) -> None:
         super().__init__()
-        self.__dict__["loss"] = loss  # shared, not owned: no second copy of the parameters
+        self.__dict__["loss"] = loss  # the functions, not a second owner of the loss
+        # registered (and shared with the loss), so that collectors see and sync the weights
+        self.actor_params = loss.actor_network_params
+        self.critic_params = loss.critic_params
         self.in_keys = list(loss.actor_network.in_keys)
         self.out_keys = [loss.tensor_keys.action]
 
@@ -298,9 +301,10 @@ class SD3Policy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write the chosen action into ``tensordict``."""
         loss = self.loss
-        actions = loss.actions(tensordict)  # [2, *B, A]
+        td = tensordict.select(*loss.actor_network.in_keys, strict=False)
+        actions = loss._actor_shared(td, self.actor_params).get(self.action_key)  # [2, *B, A]
         td = loss._with_action(tensordict, actions, leading=1)
-        q = loss._q_values(td, loss.critic_params.detach(), paired=True)  # [2, *B]
+        q = loss._q_values(td, self.critic_params.detach(), paired=True)  # [2, *B]
         take_first = (q[0] >= q[1]).unsqueeze(-1)
         tensordict.set(self.action_key, torch.where(take_first, actions[0], actions[1]))
         return tensordict
