@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import importlib.util
 import json
 import logging
 import math
@@ -65,6 +66,18 @@ def _check(cfg: DictConfig, total: int) -> None:
         raise ConfigError(f"collector.name={cfg.collector.name!r}; expected 'sync' or 'multi_sync'.")
     if cfg.logger.name not in ("csv", "tensorboard", "wandb", "none"):
         raise ConfigError(f"logger.name={cfg.logger.name!r}; expected csv, tensorboard, wandb or none.")
+    _check_logger(cfg.logger.name)
+    if cfg.eval.episodes > 0 and cfg.eval.every < 1:
+        raise ConfigError(f"eval.every={cfg.eval.every!r} is not supported; expected >= 1 (or eval.episodes=0).")
+
+
+_LOGGER_PACKAGES = {"tensorboard": "tensorboard", "wandb": "wandb"}
+
+
+def _check_logger(name: str) -> None:
+    package = _LOGGER_PACKAGES.get(name)
+    if package is not None and importlib.util.find_spec(package) is None:
+        raise ConfigError(f"logger={name} needs the {package} package: pip install 'cc_torchrl[{name}]'.")
 
 
 def _make_logger(cfg: DictConfig, run_dir: Path):
@@ -172,6 +185,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
         policy_delay=cfg.loss.policy_delay,
         max_grad_norm=cfg.optim.max_grad_norm,
         sequential=bool(cfg.loss.get("sequential", False)),
+        compile=cfg.compile,
     )
     buffer = make_replay_buffer(
         cfg.replay.name,

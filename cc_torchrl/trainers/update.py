@@ -33,6 +33,7 @@ class UpdateStep:
         policy_delay: critic updates per actor update.
         max_grad_norm: clip each network's gradient norm to this; ``None`` for no clipping.
         sequential: SD3's pair-by-pair schedule.
+        compile: run the loss's ``value_loss`` and ``actor_loss`` through ``torch.compile``.
 
     Examples:
         >>> import torch
@@ -68,6 +69,7 @@ class UpdateStep:
         policy_delay: int = 1,
         max_grad_norm: float | None = None,
         sequential: bool = False,
+        compile: bool = False,
     ) -> None:
         if isinstance(policy_delay, bool) or not isinstance(policy_delay, int) or policy_delay < 1:
             raise ValueError(f"loss.policy_delay={policy_delay!r} is not supported; expected an integer >= 1.")
@@ -82,6 +84,9 @@ class UpdateStep:
         self.max_grad_norm = max_grad_norm
         self.sequential = sequential
         self.num_updates = 0
+        self.compiled = compile
+        self._value_loss = torch.compile(loss.value_loss) if compile else loss.value_loss
+        self._actor_loss = torch.compile(loss.actor_loss) if compile else loss.actor_loss
 
     def state_dict(self) -> dict:
         """Optimizer states, the update counter and the target updater's progress."""
@@ -111,14 +116,14 @@ class UpdateStep:
 
     def _pass(self, buffer: TensorDictReplayBuffer, batch: TensorDictBase, pair: int | None, actor_step: bool) -> dict:
         kwargs = {} if pair is None else {"pair": pair}
-        loss_qvalue, metrics = self.loss.value_loss(batch, **kwargs)
+        loss_qvalue, metrics = self._value_loss(batch, **kwargs)
         self._optimize("critic", loss_qvalue)
         if "priority_weight" in batch.keys():  # sampled from a prioritized buffer
             buffer.update_tensordict_priority(batch)
         metrics = {k: v for k, v in metrics.items() if v.ndim == 0}
         metrics[self._critic_key] = loss_qvalue.detach()
         if actor_step:
-            loss_actor, actor_metrics = self.loss.actor_loss(batch, **kwargs)
+            loss_actor, actor_metrics = self._actor_loss(batch, **kwargs)
             log_prob = actor_metrics.pop("log_prob", None)
             self._optimize("actor", loss_actor)
             metrics.update(actor_metrics, loss_actor=loss_actor.detach())

@@ -4,6 +4,7 @@ import json
 import math
 
 import pytest
+import torch
 
 from cc_torchrl.trainers.loop import ConfigError, train
 from tests.conftest import compose_config, tiny
@@ -62,3 +63,39 @@ def test_resume_without_checkpoint_is_an_error(tmp_path):
     with pytest.raises(ConfigError, match="no checkpoint to resume"):
         train(compose_config(tiny(["resume=true"])), tmp_path)
     assert not (tmp_path / "summary.json").exists()
+
+
+def test_sac_evaluates_with_the_tanh_of_its_mean():
+    from torchrl.envs import ExplorationType, set_exploration_type
+
+    from cc_torchrl.envs import make_env
+    from cc_torchrl.trainers.builders import build_loss, build_policy
+
+    cfg = compose_config(tiny())
+    env = make_env("Pendulum-v1", seed=0)
+    loss = build_loss(cfg.loss, cfg.network, env, env_name="Pendulum-v1")
+    policy = build_policy(loss, cfg.loss, env)
+    td = env.reset()
+    with set_exploration_type(ExplorationType.DETERMINISTIC):
+        acted = policy(td.clone())
+    low, high = env.action_spec.space.low, env.action_spec.space.high
+    expected = low + (high - low) * (acted["loc"].tanh() + 1) / 2
+    torch.testing.assert_close(acted["action"], expected)
+    with set_exploration_type(ExplorationType.RANDOM):
+        sampled = torch.stack([policy(td.clone())["action"] for _ in range(20)])
+    assert sampled.std() > 0, "exploration samples the policy"
+
+
+@pytest.mark.parametrize("name", ["tensorboard", "wandb"])
+def test_logger_without_its_package_is_a_clear_error(tmp_path, name, monkeypatch):
+    import importlib.util
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda pkg, *a: None if pkg == name else real(pkg, *a))
+    with pytest.raises(ConfigError, match=rf"pip install 'cc_torchrl\[{name}\]'"):
+        train(compose_config(tiny([f"logger={name}"])), tmp_path)
+
+
+def test_tensorboard_logger(tmp_path):
+    train(compose_config(tiny(["logger=tensorboard", "collector.total_frames=150"])), tmp_path)
+    assert list((tmp_path / "logs").rglob("events.out.tfevents*")), "no TensorBoard event file"

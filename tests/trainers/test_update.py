@@ -88,3 +88,18 @@ def test_bad_settings_are_named(kwargs, match):
     loss = TD3Loss(deterministic_actor(), critics(2), action_spec=SPEC)
     with pytest.raises(ValueError, match=match):
         UpdateStep(loss, build_optimizers(loss, OPTIM), SoftUpdate(loss, tau=0.1), **kwargs)
+
+
+def test_compiled_update_matches_eager():
+    torch.manual_seed(0)
+    eager_loss = TD3Loss(deterministic_actor(), critics(2), action_spec=SPEC, policy_noise=0.0)
+    compiled_loss = TD3Loss(deterministic_actor(), critics(2), action_spec=SPEC, policy_noise=0.0)
+    compiled_loss.load_state_dict(eager_loss.state_dict())
+    steps = [UpdateStep(loss, build_optimizers(loss, OPTIM), SoftUpdate(loss, tau=0.1), compile=flag)
+             for loss, flag in ((eager_loss, False), (compiled_loss, True))]
+    batch = make_batch(64, seed=3)
+    for _ in range(2):
+        out = [step._value_loss(batch.clone())[0] for step in steps]
+        torch.testing.assert_close(out[0], out[1], atol=1e-5, rtol=1e-5)
+        out = [step._actor_loss(batch.clone())[0] for step in steps]
+        torch.testing.assert_close(out[0], out[1], atol=1e-5, rtol=1e-5)
