@@ -87,8 +87,8 @@ class ActorCriticLoss(LossModule):
     Args:
         actor_network: the actor, or a list of actors (one per ensemble member).
         critic_network: the critic, or a list of critics (one per ensemble member). A single
-            module is expanded to the ensemble size with independently resampled parameters,
-            as TorchRL does.
+            module is expanded to the ensemble size, every member's parameters resampled
+            independently within the range of the module's own values, as TorchRL does.
 
     Keyword Args:
         num_actor_nets: ``None`` for a single actor, or the number of stacked actors.
@@ -240,6 +240,18 @@ class ActorCriticLoss(LossModule):
     def critic_params(self) -> TensorDictParams:
         """The trainable critic parameters, stacked over the ensemble."""
         return getattr(self, f"{self.critic_name}_params")
+
+    @property
+    def frozen_critic_params(self) -> TensorDictBase:
+        """The critic parameters detached from autograd, for the actor's pass.
+
+        They share storage with :attr:`critic_params`, so optimizer steps show through; the
+        view is made once (and dropped by ``.to()`` and the like, with TorchRL's caches).
+        """
+        frozen = self.__dict__.get("_cache_frozen_critic_params")
+        if frozen is None:
+            frozen = self.__dict__["_cache_frozen_critic_params"] = self.critic_params.detach()
+        return frozen
 
     @property
     def target_critic_params(self) -> TensorDictParams:

@@ -118,7 +118,7 @@ class DDPGLoss(ActorCriticLoss):
             ``(loss, metadata)``; metadata holds ``state_action_value_actor``.
         """
         action = self._act(tensordict, self.actor_network_params)
-        q = self._q_values(self._with_action(tensordict, action), self.critic_params.detach())[0]
+        q = self._q_values(self._with_action(tensordict, action), self.frozen_critic_params)[0]
         loss = self._reduce(-q, tensordict)
         return loss, {"state_action_value_actor": q.detach().mean()}
 

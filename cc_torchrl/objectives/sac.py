@@ -36,7 +36,7 @@ class SACLoss(ActorCriticLoss):
         actor_network: a probabilistic actor (for instance a tanh-normal
             :class:`~torchrl.modules.ProbabilisticActor`) whose distribution is sampled by
             reparameterization.
-        qvalue_network: one critic (the others are independent re-initialisations) or a list
+        qvalue_network: one critic (expanded to ``num_qvalue_nets`` independent re-initialisations) or a list
             of ``num_qvalue_nets`` critics.
 
     Keyword Args:
@@ -182,7 +182,7 @@ class SACLoss(ActorCriticLoss):
             ``entropy`` and ``log_std_mean``.
         """
         action, log_prob, scale = self._sample(tensordict, self.actor_network_params)
-        q = self._q_values(self._with_action(tensordict, action), self.critic_params.detach())
+        q = self._q_values(self._with_action(tensordict, action), self.frozen_critic_params)
         loss = self._reduce(self.alpha * log_prob - q.amin(0), tensordict)
         metadata = {"log_prob": log_prob.detach(), "entropy": -log_prob.detach().mean()}
         if scale is not None:

@@ -68,9 +68,9 @@ class SD3Loss(ActorCriticLoss):
     :meth:`actor_loss`, and move that pair's targets with :class:`PairSoftUpdate`.
 
     Args:
-        actor_network: one actor (the second is an independent re-initialisation) or a list
+        actor_network: one actor (expanded to two independent re-initialisations) or a list
             of two.
-        qvalue_network: one critic (the second is an independent re-initialisation) or a list
+        qvalue_network: one critic (expanded to two independent re-initialisations) or a list
             of two.
 
     Keyword Args:
@@ -203,7 +203,7 @@ class SD3Loss(ActorCriticLoss):
         pairs = self._pairs(pair)
         action = self.actions(tensordict, pair=pair)
         td = self._with_action(tensordict, action, leading=1)
-        q = self._q_values(td, self.critic_params[pairs].detach(), paired=True)
+        q = self._q_values(td, self.frozen_critic_params[pairs], paired=True)
         loss = self._reduce(-q.sum(0), tensordict)
         return loss, {"state_action_value_actor": q.detach().mean()}
 

@@ -33,7 +33,7 @@ class TD3Loss(ActorCriticLoss):
 
     Args:
         actor_network: deterministic actor writing the action under the ``action`` key.
-        qvalue_network: one critic (the others are independent re-initialisations) or a list
+        qvalue_network: one critic (expanded to ``num_qvalue_nets`` independent re-initialisations) or a list
             of ``num_qvalue_nets`` critics.
 
     Keyword Args:
@@ -136,7 +136,7 @@ class TD3Loss(ActorCriticLoss):
             ``(loss, metadata)``; metadata holds ``state_action_value_actor``.
         """
         action = self._act(tensordict, self.actor_network_params)
-        q = self._critic_member_values(self._with_action(tensordict, action), self.critic_params.detach(), 0)
+        q = self._critic_member_values(self._with_action(tensordict, action), self.frozen_critic_params, 0)
         loss = self._reduce(-q, tensordict)
         return loss, {"state_action_value_actor": q.detach().mean()}
 

@@ -6,6 +6,7 @@ loop can assemble the same parts.
 
 from __future__ import annotations
 
+import functools
 import inspect
 import logging
 from collections.abc import Mapping
@@ -131,16 +132,19 @@ def build_optimizers(loss: ActorCriticLoss, optim_cfg) -> dict[str, torch.optim.
     """
     cfg = _as_dict(optim_cfg)
     lr = cfg["lr"]
+    # the fused kernel updates every tensor of a network in one call (CPU and CUDA); the
+    # per-tensor loop it replaces took a fifth of a CPU update
+    adam = functools.partial(torch.optim.Adam, fused=True)
     optimizers = {
-        "actor": torch.optim.Adam(_named(loss, "actor_network_params."), lr=cfg["actor_lr"] or lr),
-        "critic": torch.optim.Adam(
+        "actor": adam(_named(loss, "actor_network_params."), lr=cfg["actor_lr"] or lr),
+        "critic": adam(
             _named(loss, f"{loss.critic_name}_params."),
             lr=cfg["critic_lr"] or lr,
             weight_decay=cfg["critic_weight_decay"],
         ),
     }
     if isinstance(loss, SACLoss) and not loss.fixed_alpha:
-        optimizers["alpha"] = torch.optim.Adam([loss.log_alpha], lr=cfg["alpha_lr"] or lr)
+        optimizers["alpha"] = adam([loss.log_alpha], lr=cfg["alpha_lr"] or lr)
     return optimizers
 
 

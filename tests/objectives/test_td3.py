@@ -135,3 +135,34 @@ class TestTargetSmoothingDistribution:
         assert offset.mean(0).abs().max() < 0.003
         # the clip removes the tails, so the spread sits just below sigma
         assert (offset.std(0) < self.SIGMA).all() and (offset.std(0) > 0.95 * self.SIGMA).all()
+
+
+class _SharedTrunkCritic(torch.nn.Module):
+    def __init__(self, trunk):
+        super().__init__()
+        self.trunk = trunk
+        self.head = torch.nn.Linear(16 + 2, 1)
+
+    def forward(self, obs, action):
+        return self.head(torch.cat([self.trunk(obs), action], -1))
+
+
+@pytest.mark.parametrize("separate", [True, False])
+def test_separate_losses_keeps_shared_parameters_out_of_the_critic_loss(separate):
+    from tensordict.nn import TensorDictModule, TensorDictSequential
+    from torchrl.modules import TanhModule, ValueOperator
+
+    torch.manual_seed(0)
+    trunk = torch.nn.Sequential(torch.nn.Linear(3, 16), torch.nn.ReLU())
+    actor = TensorDictSequential(
+        TensorDictModule(torch.nn.Sequential(trunk, torch.nn.Linear(16, 2)), ["observation"], ["pre"]),
+        TanhModule(["pre"], ["action"], low=LOW, high=HIGH),
+    )
+    critic = ValueOperator(_SharedTrunkCritic(trunk), in_keys=["observation", "action"])
+    loss = TD3Loss(actor, critic, action_spec=SPEC, separate_losses=separate)
+    value, _ = seeded(loss.value_loss, make_batch())
+    value.backward()
+    trainable = dict(loss.named_parameters())
+    critic_trunk = [n for n in trainable if n.startswith("qvalue_network_params.module.trunk")]
+    assert bool(critic_trunk) is not separate, "shared weights are trainable by the critic only without separation"
+    assert all(trainable[n].grad is not None for n in trainable if ".head." in n)

@@ -1,0 +1,263 @@
+"""Update throughput: cc_torchrl's update step against TorchRL's stock losses, side by side.
+
+One *update* is everything a training step does with a sampled batch: the losses, backward,
+the optimizer steps and the target update. For DDPG, TD3 and SAC the baseline is TorchRL's
+own loss module given the same networks, driven the way TorchRL's reference scripts drive it
+(one forward, one backward of the summed losses, Adam, ``SoftUpdate``), with the actor updated
+on every step for both. SD3 has no TorchRL counterpart; its baseline is a plain-PyTorch port of
+the authors' update (``SD3Reference`` below).
+
+Rounds of the contenders alternate in one process and the reported figure is the median of
+the per-round ratios, so slow drifts of the machine cancel out. FLOPs per update come from
+``torch.utils.flop_counter`` and are compared with the measured matmul peak.
+
+Run from the repository root::
+
+    python -m benchmarks.update_throughput                 # all four, HalfCheetah sizes
+    python -m benchmarks.update_throughput --losses sac --rounds 9 --json out.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import json
+import platform
+import statistics
+import time
+import warnings
+
+import torch
+import torch.nn.functional as F
+from tensordict import TensorDict
+from torch import nn
+from torchrl.data import Bounded
+from torchrl.objectives import DDPGLoss as TorchRLDDPG
+from torchrl.objectives import SACLoss as TorchRLSAC
+from torchrl.objectives import SoftUpdate
+from torchrl.objectives import TD3Loss as TorchRLTD3
+from torch.utils.flop_counter import FlopCounterMode
+
+from cc_torchrl.modules import make_deterministic_actor, make_qvalue, make_tanh_normal_actor
+from cc_torchrl.objectives import DDPGLoss, PairSoftUpdate, SACLoss, SD3Loss, TD3Loss
+from cc_torchrl.trainers.builders import build_optimizers
+from cc_torchrl.trainers.update import UpdateStep
+
+# HalfCheetah-v5
+OBS_DIM, ACT_DIM = 17, 6
+OPTIM = {"lr": 3e-4, "actor_lr": None, "critic_lr": None, "alpha_lr": None, "critic_weight_decay": 0.0}
+
+
+class FixedBatch:
+    """A stand-in replay buffer that returns the same batch (no sampling cost in the timing)."""
+
+    def __init__(self, batch: TensorDict) -> None:
+        self.batch = batch
+
+    def sample(self) -> TensorDict:
+        return self.batch.clone(False)
+
+
+def make_batch(batch_size: int, seed: int = 0) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    return TensorDict(
+        {
+            "observation": torch.randn(batch_size, OBS_DIM, generator=g),
+            "action": torch.rand(batch_size, ACT_DIM, generator=g) * 2 - 1,
+            "next": {
+                "observation": torch.randn(batch_size, OBS_DIM, generator=g),
+                "reward": torch.randn(batch_size, 1, generator=g),
+                "done": torch.zeros(batch_size, 1, dtype=torch.bool),
+                "terminated": torch.zeros(batch_size, 1, dtype=torch.bool),
+            },
+        },
+        [batch_size],
+    )
+
+
+SPEC = Bounded(-torch.ones(ACT_DIM), torch.ones(ACT_DIM), (ACT_DIM,))
+
+
+def networks(name: str, hidden):
+    actor = (make_tanh_normal_actor if name == "sac" else make_deterministic_actor)(OBS_DIM, SPEC, hidden_sizes=hidden)
+    critics = [make_qvalue(OBS_DIM, ACT_DIM, hidden_sizes=hidden) for _ in range(1 if name == "ddpg" else 2)]
+    return actor, critics
+
+
+def ours(name: str, hidden, batch: TensorDict, compile: bool = False):
+    """cc_torchrl: the loss and the pipeline's UpdateStep (actor every step)."""
+    actor, critics = networks(name, hidden)
+    cls = {"ddpg": DDPGLoss, "td3": TD3Loss, "sac": SACLoss, "sd3": SD3Loss}[name]
+    kwargs = {} if name == "ddpg" else {"action_spec": SPEC}
+    loss = cls(actor, critics[0] if name == "ddpg" else critics, **kwargs)
+    updater = (PairSoftUpdate if name == "sd3" else SoftUpdate)(loss, tau=0.005)
+    step = UpdateStep(loss, build_optimizers(loss, OPTIM), updater, policy_delay=1, compile=compile)
+    buffer = FixedBatch(batch)
+    return lambda: step(buffer)
+
+
+def torchrl_stock(name: str, hidden, batch: TensorDict):
+    """TorchRL's loss, driven as its reference scripts do."""
+    actor, critics = networks(name, hidden)
+    if name == "ddpg":
+        loss = TorchRLDDPG(actor, critics[0], delay_actor=True, loss_function="l2")
+        keys = ("loss_actor", "loss_value")
+    elif name == "td3":
+        loss = TorchRLTD3(actor, critics, action_spec=SPEC, num_qvalue_nets=2, loss_function="l2")
+        keys = ("loss_actor", "loss_qvalue")
+    else:
+        loss = TorchRLSAC(actor, critics, action_spec=SPEC, num_qvalue_nets=2, loss_function="l2")
+        keys = ("loss_actor", "loss_qvalue", "loss_alpha")
+    updater = SoftUpdate(loss, tau=0.005)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=3e-4)
+
+    def update():
+        out = loss(batch.clone(False))
+        optimizer.zero_grad()
+        sum(out[k] for k in keys).backward()
+        optimizer.step()
+        updater.step()
+
+    return update
+
+
+class _MLP(nn.Sequential):
+    def __init__(self, sizes):
+        layers = []
+        for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+            layers.append(nn.Linear(a, b))
+            if i < len(sizes) - 2:
+                layers.append(nn.ReLU())
+        super().__init__(*layers)
+
+
+class SD3Reference:
+    """A plain-PyTorch port of the authors' SD3 update (two pairs, K candidates, no IS).
+
+    Each call trains pair 1 and then pair 2, as the reference's ``train`` does (here both on
+    the same batch, so that both contenders see the same data).
+    """
+
+    def __init__(self, hidden, batch: TensorDict, num_samples=50, beta=0.05, tau=0.005, gamma=0.99):
+        sizes_a, sizes_c = [OBS_DIM, *hidden, ACT_DIM], [OBS_DIM + ACT_DIM, *hidden, 1]
+        self.actors = [_MLP(sizes_a) for _ in range(2)]
+        self.critics = [_MLP(sizes_c) for _ in range(2)]
+        self.actor_targets = [copy.deepcopy(m) for m in self.actors]
+        self.critic_targets = [copy.deepcopy(m) for m in self.critics]
+        self.actor_opts = [torch.optim.Adam(m.parameters(), lr=3e-4) for m in self.actors]
+        self.critic_opts = [torch.optim.Adam(m.parameters(), lr=3e-4) for m in self.critics]
+        self.k, self.beta, self.tau, self.gamma = num_samples, beta, tau, gamma
+        b = batch
+        self.s, self.a = b["observation"], b["action"]
+        self.r, self.s2 = b["next", "reward"], b["next", "observation"]
+        self.not_done = 1.0 - b["next", "terminated"].float()
+
+    def q(self, net, s, a):
+        return net(torch.cat([s, a], -1))
+
+    def softmax(self, q):
+        e = torch.exp(self.beta * (q - q.max(1, keepdim=True).values))
+        return ((q * e).sum(1) / e.sum(1)).unsqueeze(1)
+
+    def train_one(self, i):
+        with torch.no_grad():
+            next_action = torch.tanh(self.actor_targets[i](self.s2))
+            noise = (torch.randn(self.a.shape[0], self.k, ACT_DIM) * 0.2).clamp(-0.5, 0.5)
+            s2 = self.s2.unsqueeze(1).expand(-1, self.k, -1)
+            a2 = (next_action.unsqueeze(1) + noise).clamp(-1, 1)
+            next_q = torch.min(self.q(self.critic_targets[0], s2, a2), self.q(self.critic_targets[1], s2, a2))
+            target = self.r + self.not_done * self.gamma * self.softmax(next_q.squeeze(-1))
+        critic_loss = F.mse_loss(self.q(self.critics[i], self.s, self.a), target)
+        self.critic_opts[i].zero_grad()
+        critic_loss.backward()
+        self.critic_opts[i].step()
+        actor_loss = -self.q(self.critics[i], self.s, torch.tanh(self.actors[i](self.s))).mean()
+        self.actor_opts[i].zero_grad()
+        actor_loss.backward()
+        self.actor_opts[i].step()
+        with torch.no_grad():
+            for net, target_net in ((self.actors[i], self.actor_targets[i]), (self.critics[i], self.critic_targets[i])):
+                for p, tp in zip(net.parameters(), target_net.parameters(), strict=True):
+                    tp.data.copy_(self.tau * p.data + (1 - self.tau) * tp.data)
+
+    def __call__(self):
+        self.train_one(0)
+        self.train_one(1)
+
+
+def rate(fn, seconds: float) -> float:
+    """Updates per second of ``fn`` over about ``seconds``."""
+    fn()
+    n, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        fn()
+        n += 1
+    return n / (time.perf_counter() - start)
+
+
+def flops(fn) -> int:
+    counter = FlopCounterMode(display=False)
+    with counter:
+        fn()
+    return counter.get_total_flops()
+
+
+def matmul_peak(size: int = 1024, seconds: float = 1.0) -> float:
+    """Measured float32 matmul throughput of this machine, FLOP/s."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    return 2 * size**3 * rate(lambda: a @ b, seconds)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--losses", nargs="+", default=["ddpg", "td3", "sac", "sd3"])
+    parser.add_argument("--rounds", type=int, default=5)
+    parser.add_argument("--seconds", type=float, default=2.0, help="per contender per round")
+    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    parser.add_argument("--sd3-batch-size", type=int, default=100, help="the SD3 paper's")
+    parser.add_argument("--sd3-hidden", type=int, nargs="+", default=[400, 300], help="the SD3 paper's")
+    parser.add_argument("--compile", action="store_true", help="also time cc_torchrl with torch.compile")
+    parser.add_argument("--json", default=None)
+    args = parser.parse_args()
+    warnings.filterwarnings("ignore")
+    torch.manual_seed(0)
+    peak = matmul_peak()
+    print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}; "
+          f"matmul peak {peak / 1e9:.0f} GFLOP/s")
+    rows = []
+    for name in args.losses:
+        sd3 = name == "sd3"
+        hidden = args.sd3_hidden if sd3 else args.hidden
+        batch = make_batch(args.sd3_batch_size if sd3 else args.batch_size)
+        contenders = {"cc_torchrl": ours(name, hidden, batch)}
+        contenders["baseline"] = SD3Reference(hidden, batch) if sd3 else torchrl_stock(name, hidden, batch)
+        if args.compile:
+            contenders["cc_torchrl compiled"] = ours(name, hidden, batch, compile=True)
+        rates = {k: [] for k in contenders}
+        for _ in range(args.rounds):
+            for key, fn in contenders.items():
+                rates[key].append(rate(fn, args.seconds))
+        work = flops(contenders["cc_torchrl"])
+        row = {
+            "loss": name,
+            "baseline": "authors' update, plain PyTorch" if sd3 else "TorchRL stock loss",
+            "batch": batch.shape[0],
+            "hidden": hidden,
+            "gflop_per_update": work / 1e9,
+            **{f"{k} updates/s": statistics.median(v) for k, v in rates.items()},
+            "ratio": statistics.median(o / b for o, b in zip(rates["cc_torchrl"], rates["baseline"], strict=True)),
+        }
+        best = max(statistics.median(v) for k, v in rates.items() if k.startswith("cc_torchrl"))
+        row["peak_fraction"] = best * work / peak
+        rows.append(row)
+        print(f"{name:<5} {row['baseline']:<31} batch {row['batch']:<4} {row['gflop_per_update']:.2f} GFLOP  "
+              + "  ".join(f"{k} {statistics.median(v):6.1f}/s" for k, v in rates.items())
+              + f"  ratio {row['ratio']:.2f}x  peak {row['peak_fraction']:.0%}", flush=True)
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump({"peak_gflops": peak / 1e9, "threads": torch.get_num_threads(), "rows": rows}, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()
