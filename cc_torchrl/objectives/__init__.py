@@ -5,6 +5,7 @@ from cc_torchrl.objectives.common import ActorCriticLoss
 from cc_torchrl.objectives.ddpg import DDPGLoss
 from cc_torchrl.objectives.sac import SACLoss
 from cc_torchrl.objectives.sd3 import SD3_BETA, PairSoftUpdate, SD3Loss, SD3Policy, sd3_beta
+from cc_torchrl.objectives.targets import ForeachSoftUpdate
 from cc_torchrl.objectives.td3 import TD3Loss
 
 __all__ = [
@@ -15,6 +16,7 @@ __all__ = [
     "SD3Loss",
     "SD3Policy",
     "PairSoftUpdate",
+    "ForeachSoftUpdate",
     "SD3_BETA",
     "sd3_beta",
     "functional",

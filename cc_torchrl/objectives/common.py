@@ -15,7 +15,7 @@ import torch
 from tensordict import TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
 from tensordict.utils import NestedKey
-from torch import Tensor
+from torch import Tensor, nn
 from torchrl.data.tensor_specs import Bounded, Composite, TensorSpec
 from torchrl.objectives.common import LossModule
 from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator, distance_loss
@@ -63,6 +63,80 @@ def action_bounds(action_spec: TensorSpec | None, action_key: NestedKey, owner: 
     if bool((low > high).any()):
         raise ValueError(f"{owner}: action_spec has a low bound above its high bound ({low} > {high}).")
     return low.clone(), high.clone()
+
+
+_PLAIN_ACTIVATIONS = (nn.ReLU, nn.Tanh, nn.ELU, nn.GELU, nn.SiLU, nn.LeakyReLU)
+
+
+def mlp_plan(module, *, scalar: bool = True) -> tuple[tuple[str, nn.Module | None], ...] | None:
+    """The layers of a module that is a plain TorchRL MLP, or ``None`` for any other module.
+
+    A plain MLP module is a :class:`~tensordict.nn.TensorDictModule` (or
+    :class:`~torchrl.modules.ValueOperator`) around a :class:`~torchrl.modules.MLP` made of
+    ``Linear`` layers and stateless activations, with one output (``scalar``: of size one).
+    Its forward pass is then ``cat(inputs) -> linear -> act -> ... -> linear``, which the
+    losses run directly on the stacked ensemble weights (one batched matmul per layer, no
+    ``vmap``, no module swapping). Returns ``((layer name, activation after it or None), ...)``.
+    """
+    from torchrl.modules import MLP, ValueOperator
+
+    if type(module) not in (TensorDictModule, ValueOperator) or type(module.module) is not MLP:
+        return None
+    mlp = module.module
+    if len(module.out_keys) != 1 or not isinstance(mlp.out_features, int) or (scalar and mlp.out_features != 1):
+        return None
+    plan = []
+    for name, layer in mlp.named_children():
+        if type(layer) is nn.Linear:
+            plan.append([name, None])
+        elif type(layer) in _PLAIN_ACTIVATIONS and plan and plan[-1][1] is None:
+            plan[-1][1] = layer
+        else:
+            return None
+    if not plan or plan[-1][1] is not None:
+        return None
+    return tuple((name, act) for name, act in plan)
+
+
+def tanh_actor_plan(actor, action_key: NestedKey):
+    """``(mlp plan, bounds key prefix)`` for ``TensorDictSequential(MLP module, TanhModule)``.
+
+    That is the deterministic actor of :func:`cc_torchrl.modules.make_deterministic_actor`;
+    the losses then run it on raw tensors. ``None`` for any other actor.
+    """
+    from tensordict.nn import TensorDictSequential
+    from torchrl.modules import TanhModule
+
+    if type(actor) is not TensorDictSequential or len(actor.module) != 2:
+        return None
+    body, head = actor.module
+    plan = mlp_plan(body, scalar=False)
+    if plan is None or type(head) is not TanhModule or head.clamp or not head.non_trivial:
+        return None
+    if list(head.in_keys) != list(body.out_keys) or list(head.out_keys) != [action_key]:
+        return None
+    key = action_key if isinstance(action_key, str) else "_".join(action_key)
+    return plan, key
+
+
+def mlp_forward(x: Tensor, params: TensorDictBase, plan, prefix: tuple[str, ...], *, stacked: bool) -> Tensor:
+    """Run a :func:`mlp_plan` on raw tensors.
+
+    ``x`` is ``[N, D]`` or, with ``stacked`` parameters (leading ensemble dimension ``E``),
+    ``[N, D]`` (every member on the same input) or ``[E, N, D]``; the output is ``[N, out]``
+    or ``[E, N, out]``.
+    """
+    for name, act in plan:
+        weight, bias = params.get((*prefix, name, "weight")), params.get((*prefix, name, "bias"))
+        if stacked:
+            if x.dim() == 2:
+                x = x.expand(weight.shape[0], *x.shape)
+            x = torch.baddbmm(bias.unsqueeze(-2), x, weight.mT)
+        else:
+            x = torch.addmm(bias, x, weight.t())
+        if act is not None:
+            x = act(x)
+    return x
 
 
 def _functional(module: TensorDictModule, in_dims: tuple, randomness: str):
@@ -218,6 +292,8 @@ class ActorCriticLoss(LossModule):
         return network
 
     def _make_vmap(self) -> None:
+        self._critic_plan = mlp_plan(self.critic)
+        self._actor_plan = tanh_actor_plan(self.actor_network, self.tensor_keys.action)
         randomness = self.vmap_randomness
         critic = self.critic
         self._critic_shared = _functional(critic, (None, 0), randomness)
@@ -340,9 +416,26 @@ class ActorCriticLoss(LossModule):
         terminated = tensordict.get(("next", self.tensor_keys.terminated)).reshape(batch)
         return F.td0_target(reward, terminated, next_value, self._discount())
 
-    def _act(self, tensordict: TensorDictBase, params: TensorDictBase) -> Tensor:
-        """The action of the actor with ``params`` on the actor's inputs of ``tensordict``."""
+    def _act(self, tensordict: TensorDictBase, params: TensorDictBase, *, stacked: bool = False) -> Tensor:
+        """The action of the actor with ``params`` on the actor's inputs of ``tensordict``.
+
+        With ``stacked`` parameters (SD3's two actors) the result has the actor dimension in
+        front: ``[P, *batch, A]``.
+        """
+        if self._actor_plan is not None:
+            plan, key = self._actor_plan
+            x = torch.cat([tensordict.get(k) for k in self.actor_network.in_keys], -1)
+            flat = x.reshape(-1, x.shape[-1])
+            pre = mlp_forward(flat, params, plan, ("module", "0", "module"), stacked=stacked)
+            low = params.get(("module", "1", f"{key}_low"))
+            high = params.get(("module", "1", f"{key}_high"))
+            if stacked:
+                low, high = low.unsqueeze(-2), high.unsqueeze(-2)
+            action = low + (high - low) * (pre.tanh() + 1) / 2
+            return action.reshape(*action.shape[:-2], *x.shape[:-1], action.shape[-1])
         td = tensordict.select(*self.actor_network.in_keys, strict=False)
+        if stacked:
+            return self._actor_shared(td, params).get(self.tensor_keys.action)
         with params.to_module(self.actor_network, preserve_module_state=False):
             return self.actor_network(td).get(self.tensor_keys.action)
 
@@ -374,18 +467,35 @@ class ActorCriticLoss(LossModule):
         With ``paired=False`` every critic scores the same input; with ``paired=True`` the
         input carries the ensemble dimension in front and critic ``e`` scores slice ``e``.
         """
+        if self._critic_plan is not None:
+            return self._mlp_q_values(tensordict, params, paired=paired)
         td = tensordict.select(*self.critic.in_keys, strict=False)
         if not self._stacked_critic:
             return self._critic_member_values(td, params).unsqueeze(0)
         call = self._critic_paired if paired else self._critic_shared
         return call(td, params).get(self.tensor_keys.state_action_value).squeeze(-1)
 
+    def _mlp_q_values(self, tensordict: TensorDictBase, params: TensorDictBase, *, paired: bool) -> Tensor:
+        """:meth:`_q_values` for a plain MLP critic (:func:`mlp_plan`): batched matmuls."""
+        x = torch.cat([tensordict.get(key) for key in self.critic.in_keys], -1)
+        if not self._stacked_critic:
+            flat = x.reshape(-1, x.shape[-1])
+            return mlp_forward(flat, params, self._critic_plan, ("module",), stacked=False).reshape(1, *x.shape[:-1])
+        lead = x.shape[1:-1] if paired else x.shape[:-1]
+        x = x.reshape(x.shape[0], -1, x.shape[-1]) if paired else x.reshape(-1, x.shape[-1])
+        return mlp_forward(x, params, self._critic_plan, ("module",), stacked=True).reshape(-1, *lead)
+
     def _critic_member_values(self, tensordict: TensorDictBase, params: TensorDictBase, member: int = 0) -> Tensor:
         """Q values of one ensemble member, ``[*batch]``."""
         if self._stacked_critic:
             params = params[member]
+        if self._critic_plan is not None:
+            x = torch.cat([tensordict.get(key) for key in self.critic.in_keys], -1)
+            out = mlp_forward(x.reshape(-1, x.shape[-1]), params, self._critic_plan, ("module",), stacked=False)
+            return out.reshape(x.shape[:-1])
+        td = tensordict.select(*self.critic.in_keys, strict=False)
         with params.to_module(self.critic, preserve_module_state=False):
-            return self.critic(tensordict).get(self.tensor_keys.state_action_value).squeeze(-1)
+            return self.critic(td).get(self.tensor_keys.state_action_value).squeeze(-1)
 
     def _critic_loss(
         self, tensordict: TensorDictBase, pred: Tensor, target: Tensor

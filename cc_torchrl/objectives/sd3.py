@@ -10,10 +10,10 @@ from tensordict.nn import TensorDictModule, TensorDictModuleBase, dispatch
 from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.data.tensor_specs import TensorSpec
-from torchrl.objectives import SoftUpdate
 
 from cc_torchrl.objectives import functional as F
 from cc_torchrl.objectives.common import ActorCriticLoss, check_non_negative, check_positive_int
+from cc_torchrl.objectives.targets import ForeachSoftUpdate
 
 __all__ = ["SD3Loss", "SD3Policy", "PairSoftUpdate", "SD3_BETA"]
 
@@ -187,8 +187,7 @@ class SD3Loss(ActorCriticLoss):
     def actions(self, tensordict: TensorDictBase, *, target: bool = False, pair: int | None = None) -> Tensor:
         """Both actors' actions, ``[P, *batch, A]`` (``P = 2``, or 1 with ``pair``)."""
         params = self.target_actor_network_params if target else self.actor_network_params
-        td = tensordict.select(*self.actor_network.in_keys, strict=False)
-        return self._actor_shared(td, params[self._pairs(pair)]).get(self.tensor_keys.action)
+        return self._act(tensordict, params[self._pairs(pair)], stacked=True)
 
     def actor_loss(self, tensordict: TensorDictBase, pair: int | None = None) -> tuple[Tensor, dict[str, Tensor]]:
         """``-sum_i Q_i(s, pi_i(s))``: each actor against its own critic, the critics fixed.
@@ -301,8 +300,7 @@ class SD3Policy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write the chosen action into ``tensordict``."""
         loss = self.loss
-        td = tensordict.select(*loss.actor_network.in_keys, strict=False)
-        actions = loss._actor_shared(td, self.actor_params).get(self.action_key)  # [2, *B, A]
+        actions = loss._act(tensordict, self.actor_params, stacked=True)  # [2, *B, A]
         td = loss._with_action(tensordict, actions, leading=1)
         q = loss._q_values(td, self.critic_params.detach(), paired=True)  # [2, *B]
         take_first = (q[0] >= q[1]).unsqueeze(-1)
@@ -310,11 +308,12 @@ class SD3Policy(TensorDictModuleBase):
         return tensordict
 
 
-class PairSoftUpdate(SoftUpdate):
-    """:class:`~torchrl.objectives.SoftUpdate` that can move one SD3 pair's targets only.
+class PairSoftUpdate(ForeachSoftUpdate):
+    """A soft target update that can move one SD3 pair's targets only.
 
     ``step()`` moves every target; ``step(pair=i)`` moves actor ``i``'s and critic ``i``'s
-    targets only, as the reference's sequential schedule does after each pass.
+    targets only, as the reference's sequential schedule does after each pass. (Every SD3
+    parameter carries the pair dimension in front.)
 
     Examples:
         >>> import torch
@@ -327,19 +326,11 @@ class PairSoftUpdate(SoftUpdate):
         >>> updater.step(pair=0)
     """
 
-    _pair: int | None = None
-
+    @torch.no_grad()
     def step(self, pair: int | None = None) -> None:  # noqa: D102
-        if pair not in (None, 0, 1):
+        if pair is None:
+            return super().step()
+        if pair not in (0, 1):
             raise ValueError(f"pair={pair!r} is not supported; expected None, 0 or 1.")
-        self._pair = pair
-        try:
-            super().step()
-        finally:
-            self._pair = None
-
-    def _step(self, p_source, p_target) -> None:
-        if self._pair is None:
-            super()._step(p_source, p_target)
-        else:
-            p_target.data[self._pair].lerp_(p_source.data[self._pair], 1 - self.eps)
+        sources, targets = self._tensor_lists()
+        torch._foreach_lerp_([t[pair] for t in targets], [s[pair] for s in sources], 1 - self.eps)

@@ -15,12 +15,21 @@ import torch
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
 from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule
-from torchrl.objectives import HardUpdate, SoftUpdate
+from torchrl.objectives import HardUpdate
 from torchrl.objectives.utils import TargetNetUpdater
 
 from cc_torchrl.envs import action_scale, observation_dim
 from cc_torchrl.modules import make_deterministic_actor, make_qvalue, make_tanh_normal_actor
-from cc_torchrl.objectives import DDPGLoss, PairSoftUpdate, SACLoss, SD3Loss, SD3Policy, TD3Loss, sd3_beta
+from cc_torchrl.objectives import (
+    DDPGLoss,
+    ForeachSoftUpdate,
+    PairSoftUpdate,
+    SACLoss,
+    SD3Loss,
+    SD3Policy,
+    TD3Loss,
+    sd3_beta,
+)
 from cc_torchrl.objectives.common import ActorCriticLoss
 
 __all__ = [
@@ -149,7 +158,8 @@ def build_optimizers(loss: ActorCriticLoss, optim_cfg) -> dict[str, torch.optim.
 
 
 def build_target_updater(loss: ActorCriticLoss, updater_cfg) -> TargetNetUpdater:
-    """TorchRL's :class:`~torchrl.objectives.SoftUpdate` (``tau``) or
+    """A soft update (``tau``; TorchRL's :class:`~torchrl.objectives.SoftUpdate` in one fused
+    step, :class:`~cc_torchrl.objectives.ForeachSoftUpdate`) or TorchRL's
     :class:`~torchrl.objectives.HardUpdate` (``interval``); for SD3 the soft updater can move
     one pair at a time (:class:`~cc_torchrl.objectives.PairSoftUpdate`)."""
     cfg = _as_dict(updater_cfg)
@@ -157,7 +167,7 @@ def build_target_updater(loss: ActorCriticLoss, updater_cfg) -> TargetNetUpdater
         tau = cfg["tau"]
         if not 0.0 < tau <= 1.0:
             raise ValueError(f"target_updater.tau={tau!r} is not supported; expected 0 < tau <= 1.")
-        return (PairSoftUpdate if isinstance(loss, SD3Loss) else SoftUpdate)(loss, tau=tau)
+        return (PairSoftUpdate if isinstance(loss, SD3Loss) else ForeachSoftUpdate)(loss, tau=tau)
     if cfg["name"] == "hard":
         interval = cfg["interval"]
         if isinstance(interval, bool) or not isinstance(interval, int) or interval < 1:

@@ -164,3 +164,29 @@ def gaussian_density(eps: torch.Tensor, sigma: float) -> torch.Tensor:
     """Product over action dimensions of the N(0, sigma^2) density, by hand."""
     dens = torch.exp(-0.5 * (eps / sigma) ** 2) / (sigma * math.sqrt(2 * math.pi))
     return dens.prod(-1)
+
+
+class WrappedMLP(torch.nn.Module):
+    """The same MLP behind a module of another type: the losses' generic (vmap) critic path."""
+
+    def __init__(self, mlp):
+        super().__init__()
+        self.mlp = mlp
+
+    def forward(self, *inputs):
+        return self.mlp(*inputs)
+
+
+def generic_critics(n: int, keys=DEFAULT_KEYS, seed: int = 1):
+    """:func:`critics` with every MLP wrapped, so that no fast path recognises them."""
+    from torchrl.modules import ValueOperator
+
+    return [ValueOperator(WrappedMLP(c.module), in_keys=c.in_keys, out_keys=c.out_keys) for c in critics(n, keys, seed)]
+
+
+def generic_deterministic_actor(keys=DEFAULT_KEYS, seed: int = 0):
+    """:func:`deterministic_actor` with its MLP wrapped: the losses' generic (module) actor path."""
+    actor = deterministic_actor(keys, seed)
+    body = actor.module[0]
+    body.module = WrappedMLP(body.module)
+    return actor

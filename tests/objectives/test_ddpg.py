@@ -3,7 +3,17 @@ from torchrl.objectives import DDPGLoss as TorchRLDDPGLoss
 
 from cc_torchrl.objectives import DDPGLoss
 from tests.objectives.contract import LossContract, seeded
-from tests.objectives.helpers import DEFAULT_KEYS, columns, critics, deterministic_actor, make_batch, raw_actor, raw_critic
+from tests.objectives.helpers import (
+    DEFAULT_KEYS,
+    columns,
+    critics,
+    deterministic_actor,
+    generic_critics,
+    generic_deterministic_actor,
+    make_batch,
+    raw_actor,
+    raw_critic,
+)
 
 
 class TestDDPGLoss(LossContract):
@@ -50,3 +60,12 @@ def test_matches_torchrl_ddpg():
         assert ours_g.keys() == theirs_g.keys()
         for name, grad in ours_g.items():
             torch.testing.assert_close(grad.reshape(theirs_g[name].shape), theirs_g[name], atol=1e-6, rtol=1e-5)
+
+
+class TestDDPGLossGeneric(TestDDPGLoss):
+    """The whole contract again, through the generic paths taken by modules that are not plain MLPs."""
+
+    def make_loss(self, keys=DEFAULT_KEYS, **kwargs):
+        loss = DDPGLoss(generic_deterministic_actor(keys), generic_critics(1, keys)[0], **kwargs)
+        assert loss._critic_plan is None and loss._actor_plan is None
+        return loss

@@ -12,6 +12,7 @@ from tests.objectives.helpers import (
     SPEC,
     columns,
     critics,
+    generic_critics,
     make_batch,
     raw_critic,
     raw_tanh_normal,
@@ -130,3 +131,13 @@ def test_matches_torchrl_sac():
     out, ref = seeded(ours, td.clone()), seeded(theirs, td.clone())
     for key in ("loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"):
         torch.testing.assert_close(out[key], ref[key], atol=1e-6, rtol=1e-6)
+
+
+class TestSACLossGenericCritic(TestSACLoss):
+    """The whole contract again, through the vmap path taken by critics that are not plain MLPs."""
+
+    def make_loss(self, keys=DEFAULT_KEYS, **kwargs):
+        kwargs.setdefault("alpha_init", 0.5)
+        loss = SACLoss(stochastic_actor(keys), generic_critics(2, keys), action_spec=SPEC, **kwargs)
+        assert loss._critic_plan is None
+        return loss

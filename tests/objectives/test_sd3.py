@@ -1,5 +1,6 @@
 import pytest
 import torch
+from torch.utils._python_dispatch import TorchDispatchMode
 
 from cc_torchrl.objectives import SD3_BETA, PairSoftUpdate, SD3Loss, SD3Policy, sd3_beta
 from tests.objectives.contract import LossContract, seeded
@@ -14,6 +15,8 @@ from tests.objectives.helpers import (
     critics,
     deterministic_actor,
     gaussian_density,
+    generic_critics,
+    generic_deterministic_actor,
     make_batch,
     raw_actor,
     raw_critic,
@@ -80,6 +83,19 @@ class TestSD3LossImportanceSampling(TestSD3Loss):
     importance_sampling = True
 
 
+class TestSD3LossGeneric(TestSD3Loss):
+    """The whole contract again, through the generic (vmap) paths of modules that are not plain MLPs."""
+
+    def make_loss(self, keys=DEFAULT_KEYS, **kwargs):
+        kwargs.setdefault("policy_noise", 0.4)
+        kwargs.setdefault("beta", 0.5)
+        kwargs.setdefault("num_samples", 20)
+        actors = [generic_deterministic_actor(keys, seed=0), generic_deterministic_actor(keys, seed=1)]
+        loss = SD3Loss(actors, generic_critics(2, keys), action_spec=SPEC, **kwargs)
+        assert loss._critic_plan is None and loss._actor_plan is None
+        return loss
+
+
 def test_defaults_follow_the_paper():
     loss = SD3Loss(deterministic_actor(), critics(1)[0], action_spec=SPEC)
     assert loss.num_samples == 50 and not loss.importance_sampling and loss.loss_function == "l2"
@@ -125,8 +141,33 @@ def test_beta_limits_give_mean_and_max_of_the_candidates(beta, reduce):
     torch.testing.assert_close(meta["next_state_value"], expected, atol=1e-4, rtol=1e-5)
 
 
-def test_one_batched_critic_call_scores_every_candidate():
+class _MatmulCounter(TorchDispatchMode):
+    OPS = {"aten.baddbmm.default", "aten.bmm.default", "aten.addmm.default", "aten.mm.default"}
+
+    def __init__(self):
+        super().__init__()
+        self.count = 0
+
+    def __torch_dispatch__(self, func, types, args=(), kwargs=None):
+        self.count += str(func) in self.OPS
+        return func(*args, **(kwargs or {}))
+
+
+@pytest.mark.parametrize("num_samples", [5, 50])
+def test_one_batched_critic_call_scores_every_candidate(num_samples):
+    loss = make_sd3(num_samples=num_samples)
+    assert loss._critic_plan is not None, "the builders' critics take the batched-matmul path"
+    with torch.no_grad(), _MatmulCounter() as counter:
+        seeded(loss.value_loss, make_batch())
+    layers = len(loss._critic_plan)
+    # target actors (both at once), the 2 x 2 x K target scores, Q_i(s, a): one matmul per
+    # layer each, however many candidates and members
+    assert counter.count == 3 * layers
+
+
+def test_generic_critic_scores_every_candidate_in_one_vmapped_call():
     loss = make_sd3(num_samples=50)
+    loss._critic_plan = None  # force the generic path, used for critics that are not plain MLPs
     calls = []
     handle = loss.critic.module.register_forward_hook(lambda m, i, o: calls.append(i[0].shape))
     try:

@@ -15,6 +15,8 @@ from tests.objectives.helpers import (
     columns,
     critics,
     deterministic_actor,
+    generic_critics,
+    generic_deterministic_actor,
     make_batch,
     raw_actor,
     raw_critic,
@@ -166,3 +168,13 @@ def test_separate_losses_keeps_shared_parameters_out_of_the_critic_loss(separate
     critic_trunk = [n for n in trainable if n.startswith("qvalue_network_params.module.trunk")]
     assert bool(critic_trunk) is not separate, "shared weights are trainable by the critic only without separation"
     assert all(trainable[n].grad is not None for n in trainable if ".head." in n)
+
+
+class TestTD3LossGeneric(TestTD3Loss):
+    """The whole contract again, through the generic paths taken by modules that are not plain MLPs."""
+
+    def make_loss(self, keys=DEFAULT_KEYS, **kwargs):
+        kwargs.setdefault("policy_noise", 0.4)
+        loss = TD3Loss(generic_deterministic_actor(keys), generic_critics(2, keys), action_spec=SPEC, **kwargs)
+        assert loss._critic_plan is None and loss._actor_plan is None
+        return loss
