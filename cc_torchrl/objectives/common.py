@@ -85,17 +85,7 @@ def mlp_plan(module, *, scalar: bool = True) -> tuple[tuple[str, nn.Module | Non
     mlp = module.module
     if len(module.out_keys) != 1 or not isinstance(mlp.out_features, int) or (scalar and mlp.out_features != 1):
         return None
-    plan = []
-    for name, layer in mlp.named_children():
-        if type(layer) is nn.Linear:
-            plan.append([name, None])
-        elif type(layer) in _PLAIN_ACTIVATIONS and plan and plan[-1][1] is None:
-            plan[-1][1] = layer
-        else:
-            return None
-    if not plan or plan[-1][1] is not None:
-        return None
-    return tuple((name, act) for name, act in plan)
+    return _mlp_layers(mlp)
 
 
 def tanh_actor_plan(actor, action_key: NestedKey):
@@ -117,6 +107,49 @@ def tanh_actor_plan(actor, action_key: NestedKey):
         return None
     key = action_key if isinstance(action_key, str) else "_".join(action_key)
     return plan, key
+
+
+def _mlp_layers(mlp) -> tuple[tuple[str, nn.Module | None], ...] | None:
+    plan = []
+    for name, layer in mlp.named_children():
+        if type(layer) is nn.Linear:
+            plan.append([name, None])
+        elif type(layer) in _PLAIN_ACTIVATIONS and plan and plan[-1][1] is None:
+            plan[-1][1] = layer
+        else:
+            return None
+    if not plan or plan[-1][1] is not None:
+        return None
+    return tuple((name, act) for name, act in plan)
+
+
+def gaussian_actor_plan(actor, action_key: NestedKey):
+    """``(mlp plan, NormalParamExtractor, probabilistic module)`` for the SAC actor shape.
+
+    That is :func:`cc_torchrl.modules.make_tanh_normal_actor`'s ``ProbabilisticActor`` over
+    ``Sequential(MLP, NormalParamExtractor)`` writing ``loc`` and ``scale``; the loss then
+    computes ``loc`` and ``scale`` on raw tensors and builds the actor's own distribution
+    class from them. ``None`` for any other actor.
+    """
+    from tensordict.nn import NormalParamExtractor
+    from torchrl.modules import MLP, ProbabilisticActor
+
+    if type(actor) is not ProbabilisticActor or len(actor.module) != 2:
+        return None
+    body, prob = actor.module
+    seq = getattr(body, "module", None)
+    if type(body) is not TensorDictModule or type(seq) is not nn.Sequential or len(seq) != 2:
+        return None
+    mlp, extractor = seq
+    if type(mlp) is not MLP or type(extractor) is not NormalParamExtractor:
+        return None
+    plan = _mlp_layers(mlp)
+    keys = ["loc", "scale"]
+    if plan is None or list(body.out_keys) != keys or list(prob.in_keys) != keys:
+        return None
+    if list(prob.out_keys) != [action_key] or getattr(prob, "num_samples", None) is not None:
+        return None
+    return plan, extractor, prob
 
 
 def mlp_forward(x: Tensor, params: TensorDictBase, plan, prefix: tuple[str, ...], *, stacked: bool) -> Tensor:
@@ -291,9 +324,14 @@ class ActorCriticLoss(LossModule):
             return network[0] if count == 1 else list(network)
         return network
 
-    def _make_vmap(self) -> None:
+    def _make_plans(self) -> None:
+        """Recognise the module shapes that run on raw tensors (they depend on the keys)."""
         self._critic_plan = mlp_plan(self.critic)
         self._actor_plan = tanh_actor_plan(self.actor_network, self.tensor_keys.action)
+        self._gaussian_plan = gaussian_actor_plan(self.actor_network, self.tensor_keys.action)
+
+    def _make_vmap(self) -> None:
+        self._make_plans()
         randomness = self.vmap_randomness
         critic = self.critic
         self._critic_shared = _functional(critic, (None, 0), randomness)
@@ -345,6 +383,8 @@ class ActorCriticLoss(LossModule):
                 terminated=self.tensor_keys.terminated,
             )
         self._in_keys = None
+        if hasattr(self, "_critic_plan"):
+            self._make_plans()
 
     @property
     def in_keys(self) -> list[NestedKey]:

@@ -13,7 +13,7 @@ from torchrl.data.tensor_specs import TensorSpec
 from torchrl.modules.distributions.utils import rsample_and_log_prob
 
 from cc_torchrl.objectives import functional as F
-from cc_torchrl.objectives.common import ActorCriticLoss, action_bounds
+from cc_torchrl.objectives.common import ActorCriticLoss, action_bounds, mlp_forward
 
 __all__ = ["SACLoss"]
 
@@ -168,6 +168,14 @@ class SACLoss(ActorCriticLoss):
 
     def _sample(self, tensordict: TensorDictBase, params) -> tuple[Tensor, Tensor, Tensor | None]:
         """Reparameterized action, its log-probability and the policy's scale (if exposed)."""
+        if self._gaussian_plan is not None:
+            plan, extractor, prob = self._gaussian_plan
+            x = torch.cat([tensordict.get(k) for k in self.actor_network.in_keys], -1)
+            out = mlp_forward(x.reshape(-1, x.shape[-1]), params, plan, ("module", "0", "module", "0"), stacked=False)
+            loc, scale = (t.reshape(*x.shape[:-1], t.shape[-1]) for t in extractor(out))
+            dist = prob.distribution_class(loc=loc, scale=scale, **prob.distribution_kwargs)
+            action, log_prob = rsample_and_log_prob(dist)
+            return action, log_prob, scale
         td = tensordict.select(*self.actor_network.in_keys, strict=False)
         with params.to_module(self.actor_network, preserve_module_state=False):
             dist = self.actor_network.get_dist(td)

@@ -190,3 +190,11 @@ def generic_deterministic_actor(keys=DEFAULT_KEYS, seed: int = 0):
     body = actor.module[0]
     body.module = WrappedMLP(body.module)
     return actor
+
+
+def generic_stochastic_actor(keys=DEFAULT_KEYS, seed: int = 0):
+    """:func:`stochastic_actor` with its MLP wrapped: the losses' generic (module) actor path."""
+    actor = stochastic_actor(keys, seed)
+    net = actor.module[0].module
+    net[0] = WrappedMLP(net[0])
+    return actor

@@ -13,6 +13,7 @@ from tests.objectives.helpers import (
     columns,
     critics,
     generic_critics,
+    generic_stochastic_actor,
     make_batch,
     raw_critic,
     raw_tanh_normal,
@@ -26,7 +27,10 @@ class TestSACLoss(LossContract):
 
     def make_loss(self, keys=DEFAULT_KEYS, **kwargs):
         kwargs.setdefault("alpha_init", 0.5)
-        return SACLoss(stochastic_actor(keys), critics(2, keys), action_spec=SPEC, **kwargs)
+        loss = SACLoss(stochastic_actor(keys), critics(2, keys), action_spec=SPEC, **kwargs)
+        if keys is DEFAULT_KEYS:
+            assert loss._critic_plan is not None and loss._gaussian_plan is not None
+        return loss
 
     def reference(self, loss, td, seed):
         obs, action, reward, term, next_obs = columns(td)
@@ -133,11 +137,20 @@ def test_matches_torchrl_sac():
         torch.testing.assert_close(out[key], ref[key], atol=1e-6, rtol=1e-6)
 
 
-class TestSACLossGenericCritic(TestSACLoss):
-    """The whole contract again, through the vmap path taken by critics that are not plain MLPs."""
+class TestSACLossGeneric(TestSACLoss):
+    """The whole contract again, through the generic paths taken by modules that are not plain MLPs."""
 
     def make_loss(self, keys=DEFAULT_KEYS, **kwargs):
         kwargs.setdefault("alpha_init", 0.5)
-        loss = SACLoss(stochastic_actor(keys), generic_critics(2, keys), action_spec=SPEC, **kwargs)
-        assert loss._critic_plan is None
+        loss = SACLoss(generic_stochastic_actor(keys), generic_critics(2, keys), action_spec=SPEC, **kwargs)
+        assert loss._critic_plan is None and loss._gaussian_plan is None
         return loss
+
+
+def test_renamed_keys_keep_the_fast_paths():
+    from tests.objectives.helpers import RENAMED_KEYS
+
+    loss = SACLoss(stochastic_actor(RENAMED_KEYS), critics(2, RENAMED_KEYS), action_spec=SPEC)
+    assert loss._gaussian_plan is None  # built for "act" while the loss still reads "action"
+    loss.set_keys(action=RENAMED_KEYS["action"], state_action_value=RENAMED_KEYS["state_action_value"])
+    assert loss._gaussian_plan is not None and loss._critic_plan is not None
