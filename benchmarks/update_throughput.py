@@ -39,8 +39,8 @@ from torchrl.objectives import TD3Loss as TorchRLTD3
 from torch.utils.flop_counter import FlopCounterMode
 
 from cc_torchrl.modules import make_deterministic_actor, make_qvalue, make_tanh_normal_actor
-from cc_torchrl.objectives import DDPGLoss, PairSoftUpdate, SACLoss, SD3Loss, TD3Loss
-from cc_torchrl.trainers.builders import build_optimizers
+from cc_torchrl.objectives import DDPGLoss, SACLoss, SD3Loss, TD3Loss
+from cc_torchrl.trainers.builders import build_optimizers, build_target_updater
 from cc_torchrl.trainers.update import UpdateStep
 
 # HalfCheetah-v5
@@ -85,12 +85,12 @@ def networks(name: str, hidden):
 
 
 def ours(name: str, hidden, batch: TensorDict, compile: bool = False):
-    """cc_torchrl: the loss and the pipeline's UpdateStep (actor every step)."""
+    """cc_torchrl: the loss, the pipeline's optimizers, target updater and UpdateStep (actor every step)."""
     actor, critics = networks(name, hidden)
     cls = {"ddpg": DDPGLoss, "td3": TD3Loss, "sac": SACLoss, "sd3": SD3Loss}[name]
     kwargs = {} if name == "ddpg" else {"action_spec": SPEC}
     loss = cls(actor, critics[0] if name == "ddpg" else critics, **kwargs)
-    updater = (PairSoftUpdate if name == "sd3" else SoftUpdate)(loss, tau=0.005)
+    updater = build_target_updater(loss, {"name": "soft", "tau": 0.005, "interval": 1})
     step = UpdateStep(loss, build_optimizers(loss, OPTIM), updater, policy_delay=1, compile=compile)
     buffer = FixedBatch(batch)
     return lambda: step(buffer)
