@@ -89,7 +89,7 @@ def make_tanh_normal_actor(
 ) -> ProbabilisticActor:
     """A tanh-squashed Gaussian actor (SAC), writing ``loc``, ``scale`` and ``action``.
 
-    Its deterministic mode (:class:`~torchrl.envs.ExplorationType.DETERMINISTIC`) acts with the
+    Its deterministic mode (:attr:`~torchrl.envs.ExplorationType.DETERMINISTIC`) acts with the
     tanh of the mean.
 
     Examples:

@@ -24,7 +24,9 @@ from cc_torchrl.objectives import functional as F
 
 __all__ = ["ActorCriticLoss", "LOSS_FUNCTIONS", "REDUCTIONS"]
 
+#: Critic distances a loss accepts as ``loss_function``.
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
+#: Reductions a loss accepts as ``reduction``.
 REDUCTIONS = ("mean", "sum", "none")
 
 

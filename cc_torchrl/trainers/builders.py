@@ -44,6 +44,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
+#: ``loss.name`` -> the loss class it builds.
 LOSSES: dict[str, type[ActorCriticLoss]] = {"ddpg": DDPGLoss, "td3": TD3Loss, "sac": SACLoss, "sd3": SD3Loss}
 #: Keys of the ``loss`` group that configure the pipeline, not the loss constructor.
 PIPELINE_LOSS_KEYS = frozenset(
