@@ -1,3 +1,5 @@
+import pytest
+import torch
 from hydra import compose, initialize_config_module
 
 from cc_torchrl.configs import register_configs
@@ -31,3 +33,13 @@ def tiny(overrides=(), loss="sac"):
     """A tiny run's overrides; ``loss.num_samples`` only where the loss has it."""
     keys = [o for o in TINY if loss == "sd3" or not o.startswith("loss.num_samples")]
     return [f"loss={loss}", *keys, *overrides]
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Tiny networks gain nothing from intra-op threads, and on a busy 2-core machine OpenMP's
+    spinning threads make them many times slower (the subprocesses get OMP_NUM_THREADS=1)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

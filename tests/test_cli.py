@@ -30,8 +30,9 @@ def test_cli_run_writes_its_results(tmp_path):
 
 def test_joblib_multirun(tmp_path):
     sweep = tmp_path / "sweep"
-    overrides = [o for o in tiny(["collector.total_frames=100", "eval.episodes=0", "checkpoint.every=0"])
-                 if not o.startswith("loss=")]
+    # 50 random frames, so that the 100-frame runs also learn (validation refuses runs that cannot)
+    overrides = [o for o in tiny(["collector.total_frames=100", "collector.init_random_frames=50", "eval.episodes=0",
+                                  "checkpoint.every=0"]) if not o.startswith("loss=")]
     cc_train("-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "loss=td3,sac", "seed=0,1",
              *overrides, f"hydra.sweep.dir={sweep}", cwd=tmp_path)
     summaries = [json.loads(p.read_text()) for p in sorted(sweep.glob("*/summary.json"))]

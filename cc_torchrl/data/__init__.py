@@ -14,7 +14,9 @@ from torchrl.data import (
 
 __all__ = ["make_replay_buffer", "anneal_priority_beta", "REPLAY_KINDS", "STORAGE_KINDS"]
 
+#: Replay buffers ``replay.name`` can name.
 REPLAY_KINDS = ("uniform", "prioritized")
+#: Storages ``replay.storage`` can name.
 STORAGE_KINDS = ("memory", "memmap")
 
 
@@ -40,7 +42,7 @@ def make_replay_buffer(
 
     Keyword Args:
         size: capacity in transitions.
-        batch_size: transitions per :meth:`sample`.
+        batch_size: transitions per :meth:`~torchrl.data.ReplayBuffer.sample`.
         storage: ``"memory"`` (:class:`~torchrl.data.LazyTensorStorage`) or ``"memmap"``
             (:class:`~torchrl.data.LazyMemmapStorage` under ``scratch_dir``).
         alpha: prioritization exponent (prioritized).

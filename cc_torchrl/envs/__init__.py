@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import importlib
+
 import gymnasium as gym
+import numpy as np
 import torch
-from torchrl.data.tensor_specs import Bounded
 from torchrl.envs import (
     DoubleToFloat,
     GymEnv,
@@ -15,33 +17,100 @@ from torchrl.envs import (
     TransformedEnv,
 )
 
-__all__ = ["EnvError", "check_env_name", "make_env", "observation_stats", "observation_dim", "action_scale"]
+__all__ = [
+    "EnvError", "env_spec", "check_env", "check_env_name", "make_env", "observation_stats", "observation_dim",
+    "action_scale",
+]
 
 
 class EnvError(ValueError):
-    """An environment that the pipeline cannot train on."""
+    """An environment that the pipeline cannot train on; the message names it and its space."""
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+def env_spec(name: str) -> gym.envs.registration.EnvSpec:
+    """The gymnasium spec of ``name``; ``module:id`` first imports ``module`` (which registers ``id``).
+
+    Raises:
+        EnvError: gymnasium does not know the id (or the module does not import).
+
+    Examples:
+        >>> env_spec("Pendulum-v1").max_episode_steps
+        200
+        >>> env_spec("Pendulum-v0")
+        Traceback (most recent call last):
+        ...
+        cc_torchrl.envs.EnvError: env.name='Pendulum-v0' is not a registered gymnasium environment (...); expected ...
+    """
+    module, _, env_id = name.rpartition(":")
+    try:
+        if module:
+            importlib.import_module(module)
+        return gym.spec(env_id)
+    except (gym.error.Error, ImportError) as err:
+        raise EnvError(
+            f"env.name={name!r} is not a registered gymnasium environment ({_one_line(err)}); expected a "
+            "gymnasium id such as 'Pendulum-v1' or 'my_package.envs:MyEnv-v0'."
+        ) from None
 
 
 def check_env_name(name: str) -> None:
     """Fail early, with the id and a hint, for an id gymnasium does not know."""
+    env_spec(name)
+
+
+def _check_spaces(name: str, action_space: gym.Space, observation_space: gym.Space) -> None:
+    box = gym.spaces.Box
+    bounded = (
+        isinstance(action_space, box)
+        and np.issubdtype(action_space.dtype, np.floating)
+        and bool(np.isfinite(action_space.low).all() and np.isfinite(action_space.high).all())
+        and bool((action_space.low < action_space.high).all())
+    )
+    if not bounded:
+        raise EnvError(
+            f"env.name={name!r} has action space {_one_line(action_space)}; expected a bounded continuous "
+            "gymnasium Box (float, finite low < high in every dimension)."
+        )
+    if not isinstance(observation_space, box) or len(observation_space.shape) != 1:
+        raise EnvError(
+            f"env.name={name!r} has observation space {_one_line(observation_space)}; expected a flat gymnasium "
+            "Box (one vector per step)."
+        )
+
+
+def check_env(name: str) -> None:
+    """Check before any work that ``name`` exists and has a bounded continuous action space.
+
+    Raises:
+        EnvError: an unknown id, an environment that cannot be created, or an action space
+            that is not a bounded continuous Box (the message names the space).
+
+    Examples:
+        >>> check_env("Pendulum-v1")
+        >>> check_env("CartPole-v1")
+        Traceback (most recent call last):
+        ...
+        cc_torchrl.envs.EnvError: env.name='CartPole-v1' has action space Discrete(2); expected a bounded ...
+    """
+    spec = env_spec(name)
     try:
-        gym.spec(name)
-    except gym.error.Error as err:
-        raise EnvError(f"env.name={name!r} is not a registered gymnasium environment ({err}).") from None
+        env = gym.make(spec, disable_env_checker=True)
+    except Exception as err:  # noqa: BLE001 - any failure to build is the environment's, named with its cause
+        raise EnvError(f"env.name={name!r} could not be created ({type(err).__name__}: {_one_line(err)}).") from None
+    try:
+        _check_spaces(name, env.action_space, env.observation_space)
+    finally:
+        env.close()
 
 
 def _check_action_space(name: str, env: GymEnv) -> None:
-    spec = env.action_spec
-    ok = (
-        isinstance(spec, Bounded)
-        and spec.dtype.is_floating_point
-        and bool(torch.isfinite(spec.space.low).all() and torch.isfinite(spec.space.high).all())
-    )
-    if not ok:
-        raise EnvError(
-            f"env.name={name!r} has action space {spec!r}; cc_torchrl trains on a bounded "
-            "continuous (gymnasium Box) action space only."
-        )
+    base = getattr(env, "_env", None)
+    if base is not None:
+        _check_spaces(name, base.action_space, base.observation_space)
     if "observation" not in env.observation_spec.keys():
         raise EnvError(
             f"env.name={name!r} has observations {list(env.observation_spec.keys())}; a single "
@@ -63,7 +132,8 @@ def make_env(
     """A seeded ``GymEnv`` with float observations, an init tracker and optional transforms.
 
     Args:
-        name: a gymnasium id with a bounded continuous action space.
+        name: a gymnasium id with a bounded continuous action space; ``module:id`` imports
+            ``module`` first, so that a custom environment it registers can be named.
 
     Keyword Args:
         seed: environment seed.

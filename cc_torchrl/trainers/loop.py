@@ -1,74 +1,76 @@
-"""The training loop behind ``cc-train``: collect, store, update, evaluate, checkpoint, report."""
+"""The training loop behind ``cc-train``: collect, store, update, evaluate, checkpoint, report.
+
+Reliability, in the order a run meets it:
+
+- the config is validated (:func:`~cc_torchrl.configs.schema.validate`) and the environment
+  checked (:func:`~cc_torchrl.envs.check_env`) before any work: a bad value raises
+  :class:`ConfigError` or :class:`~cc_torchrl.envs.EnvError`, and nothing is written;
+- ``resume=true`` continues from the newest complete checkpoint, with the same model and
+  optimizer settings (a changed one is a :class:`ConfigError`);
+- a NaN or Inf loss or gradient raises :class:`~cc_torchrl.trainers.update.NonFiniteError`
+  with the loss term and the frame, before any update is applied from it, and no checkpoint
+  is written after it;
+- the loss diagnostics feed :class:`~cc_torchrl.trainers.health.HealthMonitor` at every
+  ``logger.every`` frames (warnings, and ``health/<name>`` metrics);
+- SIGTERM and SIGINT finish the current batch, write a checkpoint and raise
+  :class:`TrainingInterrupted`; checkpoints are atomic, so a SIGKILL at any moment loses at
+  most what came after the newest one.
+"""
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import importlib.util
 import json
 import logging
 import math
+import os
+import shutil
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
-import gymnasium as gym
 import torch
 from omegaconf import DictConfig, OmegaConf
 from tqdm.auto import tqdm
 
+from cc_torchrl.configs.schema import ConfigError, resolve_device, validate
 from cc_torchrl.data import anneal_priority_beta, make_replay_buffer
-from cc_torchrl.envs import make_env, observation_stats
+from cc_torchrl.envs import check_env, env_spec, make_env, observation_stats
+from cc_torchrl.objectives import SACLoss
 from cc_torchrl.trainers.builders import build_loss, build_optimizers, build_policy, build_target_updater
-from cc_torchrl.trainers.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from cc_torchrl.trainers.checkpoint import latest_checkpoint, load_checkpoint, read_state, save_checkpoint
 from cc_torchrl.trainers.evaluation import evaluate, mean_std
-from cc_torchrl.trainers.update import UpdateStep
+from cc_torchrl.trainers.health import HealthMonitor
+from cc_torchrl.trainers.update import NonFiniteError, UpdateStep
 
-__all__ = ["ConfigError", "train", "resolve_device", "total_frames_of"]
+__all__ = ["ConfigError", "TrainingInterrupted", "train", "resolve_device", "total_frames_of"]
 
 log = logging.getLogger("cc_torchrl")
 
 
-class ConfigError(ValueError):
-    """A configuration the pipeline cannot run; the message names the key and the value."""
+class TrainingInterrupted(Exception):
+    """SIGTERM or SIGINT stopped the run after a final checkpoint; ``resume=true`` continues it."""
 
+    def __init__(self, signum: int, frames: int, checkpoint: str | None) -> None:
+        super().__init__(signum, frames, checkpoint)
+        self.signum, self.frames, self.checkpoint = signum, frames, checkpoint
 
-def resolve_device(name: str) -> torch.device:
-    """``auto`` picks CUDA when available, else the CPU; an unavailable device is an error."""
-    if name == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    try:
-        device = torch.device(name)
-    except RuntimeError as err:
-        raise ConfigError(f"device={name!r} is not a device ({err}).") from None
-    if device.type == "cuda" and not torch.cuda.is_available():
-        raise ConfigError(f"device={name!r} is not available on this machine (no CUDA device).")
-    return device
+    def __str__(self) -> str:
+        name = signal.Signals(self.signum).name
+        return (
+            f"stopped by {name} at frame {self.frames}; checkpoint written to {self.checkpoint}; "
+            "run again with resume=true (and the same hydra.run.dir) to continue."
+        )
 
 
 def total_frames_of(cfg: DictConfig) -> int:
     """``collector.total_frames``, or the environment's default budget when it is null."""
     total = cfg.collector.total_frames
     return int(cfg.env.default_frames if total is None else total)
-
-
-def _check(cfg: DictConfig, total: int) -> None:
-    collector = cfg.collector
-    for key, value in (("collector.total_frames", total), ("collector.frames_per_batch", collector.frames_per_batch)):
-        if value < 1:
-            raise ConfigError(f"{key}={value!r} is not supported; expected an integer >= 1.")
-    if collector.init_random_frames < 0:
-        raise ConfigError(f"collector.init_random_frames={collector.init_random_frames!r}; expected >= 0.")
-    if cfg.optim.batch_size < 1:
-        raise ConfigError(f"optim.batch_size={cfg.optim.batch_size!r} is not supported; expected >= 1.")
-    if not cfg.optim.utd_ratio > 0:
-        raise ConfigError(f"optim.utd_ratio={cfg.optim.utd_ratio!r} is not supported; expected > 0.")
-    if cfg.collector.name not in ("sync", "multi_sync"):
-        raise ConfigError(f"collector.name={cfg.collector.name!r}; expected 'sync' or 'multi_sync'.")
-    if cfg.logger.name not in ("csv", "tensorboard", "wandb", "none"):
-        raise ConfigError(f"logger.name={cfg.logger.name!r}; expected csv, tensorboard, wandb or none.")
-    _check_logger(cfg.logger.name)
-    if cfg.eval.episodes > 0 and cfg.eval.every < 1:
-        raise ConfigError(f"eval.every={cfg.eval.every!r} is not supported; expected >= 1 (or eval.episodes=0).")
 
 
 _LOGGER_PACKAGES = {"tensorboard": "tensorboard", "wandb": "wandb"}
@@ -78,6 +80,100 @@ def _check_logger(name: str) -> None:
     package = _LOGGER_PACKAGES.get(name)
     if package is not None and importlib.util.find_spec(package) is None:
         raise ConfigError(f"logger={name} needs the {package} package: pip install 'cc_torchrl[{name}]'.")
+
+
+#: Groups a resumed run must share with its checkpoint: they define the networks, the
+#: optimizers' and the buffer's state, and the data; everything else may change on resume.
+_RESUME_GROUPS = ("loss", "network", "env", "replay", "target_updater", "optim", "seed")
+_RESUME_FREE = frozenset({"env.default_frames"})
+
+
+def _flatten(node, prefix: str) -> dict:
+    if isinstance(node, dict):
+        out = {}
+        for key, value in node.items():
+            out.update(_flatten(value, f"{prefix}.{key}"))
+        return out
+    return {prefix: node}
+
+
+def _check_resume(saved: dict, cfg: DictConfig, path: Path) -> None:
+    now = OmegaConf.to_container(cfg, resolve=True)
+    for group in _RESUME_GROUPS:
+        old, new = _flatten(saved.get(group), group), _flatten(now.get(group), group)
+        for key in sorted(set(old) | set(new)):
+            if key not in _RESUME_FREE and old.get(key) != new.get(key):
+                raise ConfigError(
+                    f"resume=true with {key}={new.get(key)!r}, but {path} was trained with {key}={old.get(key)!r}; "
+                    "expected the same value (on resume only the collector, eval, logger, checkpoint, health, "
+                    "device and compile settings may change)."
+                )
+
+
+def _trim_csv_logs(log_dir: Path, frames: int) -> None:
+    """Drop the CSV rows logged after ``frames`` (by a run killed after its last checkpoint)."""
+    for path in log_dir.rglob("*.csv"):
+        lines = path.read_text().splitlines(keepends=True)
+        kept = [line for line in lines if not line.strip() or int(float(line.split(",", 1)[0])) <= frames]
+        if len(kept) != len(lines):
+            tmp = path.with_suffix(".csv.tmp")
+            tmp.write_text("".join(kept))
+            os.replace(tmp, path)
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    with open(tmp, "w") as f:
+        json.dump(data, f, indent=2)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+@contextlib.contextmanager
+def _workers_ignore_stop_signals():
+    """Start worker processes with SIGINT and SIGTERM ignored (an ignored signal stays ignored
+    across fork and exec), so that Ctrl-C, which reaches the whole process group, stops the
+    main process between batches instead of killing the workers under it."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.signal(sig, signal.SIG_IGN) for sig in _StopSignals.SIGNALS}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+class _StopSignals:
+    """While active, SIGTERM and SIGINT only set :attr:`signum`; the loop stops between batches.
+
+    A second SIGINT raises ``KeyboardInterrupt`` at once (Ctrl-C twice: stop without waiting).
+    Signal handlers can only be installed from the main thread; elsewhere this does nothing.
+    """
+
+    SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._previous: dict = {}
+
+    def _handle(self, signum, frame) -> None:
+        if signum == signal.SIGINT and self.signum is not None:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def __enter__(self) -> _StopSignals:
+        if threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+        self._previous.clear()
 
 
 def _make_logger(cfg: DictConfig, run_dir: Path):
@@ -144,21 +240,55 @@ class _Progress:
         self.bar.close()
 
 
+def _health_monitor(cfg: DictConfig, loss, env) -> HealthMonitor:
+    health = cfg.health
+    sac = isinstance(loss, SACLoss)
+    learned_alpha = sac and not loss.fixed_alpha
+    return HealthMonitor(
+        cfg.loss.gamma,
+        action_dim=int(env.action_spec.shape[-1]),
+        target_entropy=float(loss.target_entropy) if sac else None,
+        alpha_bounds=(cfg.loss.min_alpha, cfg.loss.max_alpha) if learned_alpha else None,
+        q_margin=health.q_margin,
+        gap_ratio=health.gap_ratio,
+        entropy_margin=health.entropy_margin,
+        td_growth=health.td_growth,
+        repeat_every=health.repeat_every,
+    )
+
+
 def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     """Train as ``cfg`` says, writing logs, checkpoints, the curve and ``summary.json`` to ``run_dir``.
 
     Returns:
         The summary (also written to ``run_dir/summary.json``).
+
+    Raises:
+        ConfigError: a config value out of its range, keys that disagree, a missing device, or
+            ``resume=true`` without a compatible checkpoint; raised before anything is written.
+        EnvError: an unknown environment or one whose action space is not a bounded Box.
+        NonFiniteError: a NaN or Inf loss or gradient; no update was applied from it, and no
+            checkpoint or summary is written after it.
+        TrainingInterrupted: SIGTERM or SIGINT; a final checkpoint was written, no summary.
     """
     from torchrl.collectors import Collector, MultiSyncCollector
 
     run_dir = Path(run_dir)
-    total = total_frames_of(cfg)
-    _check(cfg, total)
+    validate(cfg)
+    _check_logger(cfg.logger.name)
     device = resolve_device(cfg.device)
-    resume_from = latest_checkpoint(run_dir) if cfg.resume else None
-    if cfg.resume and resume_from is None:
-        raise ConfigError(f"resume=true but {run_dir / 'checkpoints'} holds no checkpoint to resume from.")
+    check_env(cfg.env.name)
+    total = total_frames_of(cfg)
+    resume_from, state = None, None
+    if cfg.resume:
+        resume_from = latest_checkpoint(run_dir)
+        if resume_from is None:
+            raise ConfigError(
+                f"resume=true but {run_dir / 'checkpoints'} holds no checkpoint to resume from; expected the "
+                "hydra.run.dir of a run that wrote one (or resume=false)."
+            )
+        state = read_state(resume_from)
+        _check_resume(state.get("config", {}), cfg, resume_from)
 
     torch.manual_seed(cfg.seed)
     env_kwargs = dict(
@@ -167,41 +297,43 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
         reward_scale=cfg.env.reward_scale,
         max_episode_steps=cfg.env.max_episode_steps,
     )
-    state = None
-    stats = None
-    if resume_from is not None:
-        state = torch.load(resume_from / "state.pt", weights_only=False)
-        stats = state.get("observation_stats")
+    stats = state.get("observation_stats") if state is not None else None
     env = make_env(cfg.env.name, seed=cfg.seed, observation_stats=stats, **env_kwargs)
     stats = observation_stats(env)
     eval_env = make_env(cfg.env.name, seed=cfg.seed + 10_000, observation_stats=stats, **env_kwargs)
 
-    loss = build_loss(cfg.loss, cfg.network, env, env_name=cfg.env.name).to(device)
-    policy = build_policy(loss, cfg.loss, env)
-    update = UpdateStep(
-        loss,
-        build_optimizers(loss, cfg.optim),
-        build_target_updater(loss, cfg.target_updater),
-        policy_delay=cfg.loss.policy_delay,
-        max_grad_norm=cfg.optim.max_grad_norm,
-        sequential=bool(cfg.loss.get("sequential", False)),
-        compile=cfg.compile,
-    )
-    buffer = make_replay_buffer(
-        cfg.replay.name,
-        size=cfg.replay.size,
-        batch_size=cfg.optim.batch_size,
-        storage=cfg.replay.storage,
-        alpha=cfg.replay.alpha,
-        beta=cfg.replay.beta,
-        eps=cfg.replay.eps,
-        device=device,
-        scratch_dir=run_dir / "replay_memmap",
-    )
+    if cfg.replay.storage == "memmap":  # scratch files of an earlier process; a checkpoint holds its own copy
+        shutil.rmtree(run_dir / "replay_memmap", ignore_errors=True)
+    try:  # the builders check what the schema cannot (e.g. OU noise on unequal action scales)
+        loss = build_loss(cfg.loss, cfg.network, env, env_name=cfg.env.name).to(device)
+        policy = build_policy(loss, cfg.loss, env)
+        update = UpdateStep(
+            loss,
+            build_optimizers(loss, cfg.optim),
+            build_target_updater(loss, cfg.target_updater),
+            policy_delay=cfg.loss.policy_delay,
+            max_grad_norm=cfg.optim.max_grad_norm,
+            sequential=bool(cfg.loss.get("sequential", False)),
+            compile=cfg.compile,
+        )
+        buffer = make_replay_buffer(
+            cfg.replay.name,
+            size=cfg.replay.size,
+            batch_size=cfg.optim.batch_size,
+            storage=cfg.replay.storage,
+            alpha=cfg.replay.alpha,
+            beta=cfg.replay.beta,
+            eps=cfg.replay.eps,
+            device=device,
+            scratch_dir=run_dir / "replay_memmap",
+        )
+        monitor = _health_monitor(cfg, loss, env)
+    except ValueError as err:
+        raise ConfigError(" ".join(str(err).split())) from err
 
     # store what the loss reads (and the flags), not the policy's intermediate outputs
     stored_keys = {*loss.in_keys, ("next", "done"), ("next", "truncated")}
-    frames, curve, resumed_from = 0, [], 0
+    frames, curve, resumed_from, credit = 0, [], 0, 0.0
     if state is not None:
         load_checkpoint(resume_from, buffer)
         loss.load_state_dict(state["loss"])
@@ -209,10 +341,15 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
         torch.set_rng_state(state["rng"])
         frames = resumed_from = state["frames"]
         curve = [tuple(point) for point in state["curve"]]
+        credit = state.get("credit", 0.0)
+        if "health" in state:
+            monitor.load_state_dict(state["health"])
+        if cfg.logger.name == "csv":
+            _trim_csv_logs(run_dir / "logs", frames)
         log.info("resuming from %s (%d frames)", resume_from, frames)
 
     logger = _make_logger(cfg, run_dir)
-    max_steps = cfg.env.max_episode_steps or gym.spec(cfg.env.name).max_episode_steps or 1000
+    max_steps = cfg.env.max_episode_steps or env_spec(cfg.env.name).max_episode_steps or 1000
     fpb = cfg.collector.frames_per_batch
     remaining = max(total - frames, 0)
     collector_kwargs = dict(
@@ -223,21 +360,23 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     )
     if cfg.collector.name == "multi_sync":
         factory = functools.partial(make_env, cfg.env.name, seed=cfg.seed, observation_stats=stats, **env_kwargs)
-        collector = MultiSyncCollector([factory] * cfg.collector.num_workers, policy, **collector_kwargs)
+        with _workers_ignore_stop_signals():
+            collector = MultiSyncCollector([factory] * cfg.collector.num_workers, policy, **collector_kwargs)
     else:
         collector = Collector(env, policy, **collector_kwargs)
     collector.set_seed(cfg.seed + frames)
 
     start = time.perf_counter()
     progress = _Progress(total, frames)
-    next_eval = (frames // cfg.eval.every + 1) * cfg.eval.every if cfg.eval.episodes > 0 else math.inf
-    every_ckpt = cfg.checkpoint.every
+    every_eval, every_ckpt = cfg.eval.every, cfg.checkpoint.every
+    next_eval = (frames // every_eval + 1) * every_eval if cfg.eval.episodes > 0 else math.inf
     next_ckpt = (frames // every_ckpt + 1) * every_ckpt if every_ckpt > 0 else math.inf
     next_log = frames + cfg.logger.every
-    credit, window = 0.0, []
+    window = []
+    last_ckpt = {"path": str(resume_from) if resume_from is not None else None, "frames": frames}
 
     def checkpoint() -> None:
-        save_checkpoint(
+        path = save_checkpoint(
             run_dir,
             frames,
             {
@@ -246,12 +385,15 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
                 "update": update.state_dict(),
                 "rng": torch.get_rng_state(),
                 "curve": curve,
+                "credit": credit,
+                "health": monitor.state_dict(),
                 "observation_stats": stats,
                 "config": OmegaConf.to_container(cfg, resolve=True),
             },
             buffer,
             keep=cfg.checkpoint.keep,
         )
+        last_ckpt.update(path=str(path), frames=frames)
 
     def run_eval() -> None:
         returns = evaluate(eval_env, policy, cfg.eval.episodes, max_steps=max_steps)
@@ -261,58 +403,83 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
             logger.log_scalar("eval/return_mean", mean, step=frames)
             logger.log_scalar("eval/return_std", std, step=frames)
 
-    try:
-        for batch in collector:
-            if frames >= total:
-                break
-            n = batch.numel()
-            buffer.extend(batch.reshape(-1).select(*stored_keys, strict=False))
-            frames += n
-            if frames > cfg.collector.init_random_frames and len(buffer) >= cfg.optim.batch_size:
-                anneal_priority_beta(buffer, cfg.replay.beta, cfg.replay.beta_end, frames / total)
-                credit += n * cfg.optim.utd_ratio
-                for _ in range(int(credit)):
-                    window.append(update(buffer))
-                credit -= int(credit)
-                if cfg.collector.name == "multi_sync":
-                    collector.update_policy_weights_()
-            if frames >= next_log and window and logger is not None:
-                for key in window[-1].keys():
-                    values = [w[key] for w in window if key in w.keys()]
-                    logger.log_scalar(f"train/{key}", float(torch.stack(values).mean()), step=frames)
-                logger.log_scalar("train/fps", (frames - resumed_from) / (time.perf_counter() - start), step=frames)
-                window.clear()
-                next_log = frames + cfg.logger.every
-            if frames >= next_eval:
-                run_eval()
-                next_eval += cfg.eval.every
-            if frames >= next_ckpt:
-                checkpoint()
-                next_ckpt += every_ckpt
-            progress.update(frames, n, curve[-1][1] if curve else None)
-    finally:
-        collector.shutdown()
-        progress.close()
+    def log_window() -> None:
+        flags = monitor.check(window, frames) if cfg.health.enabled else {}
+        if logger is not None:
+            for key in window[-1].keys():
+                values = [w[key] for w in window if key in w.keys()]
+                logger.log_scalar(f"train/{key}", float(torch.stack(values).mean()), step=frames)
+            for key, value in flags.items():
+                logger.log_scalar(key, value, step=frames)
+            logger.log_scalar("train/fps", (frames - resumed_from) / (time.perf_counter() - start), step=frames)
 
-    wall = time.perf_counter() - start
-    if cfg.eval.episodes > 0 and (not curve or curve[-1][0] != frames):
-        run_eval()
-    if every_ckpt > 0:
-        checkpoint()
-    final_returns = curve[-1] if curve else (frames, math.nan, math.nan)
-    summary = {
-        "frames": frames,
-        "wall_time_s": round(wall, 3),
-        "fps": round((frames - resumed_from) / wall, 2) if wall > 0 else None,
-        "eval_return_mean": final_returns[1],
-        "eval_return_std": final_returns[2],
-        "best_eval_return": max((c[1] for c in curve), default=math.nan),
-        "resumed_from_frames": resumed_from,
-        "seed": cfg.seed,
-        "loss": cfg.loss.name,
-        "env": cfg.env.name,
-    }
-    _plot_curve(run_dir / "learning_curve.png", curve, f"{cfg.loss.name} on {cfg.env.name}")
-    with open(run_dir / "summary.json", "w") as f:
-        json.dump(summary, f, indent=2)
+    with _StopSignals() as stop:
+        try:
+            for batch in collector:
+                if frames >= total:
+                    break
+                n = batch.numel()
+                flat = batch.reshape(-1)
+                monitor.observe_rewards(flat["next", "reward"])
+                buffer.extend(flat.select(*stored_keys, strict=False))
+                frames += n
+                if frames > cfg.collector.init_random_frames and len(buffer) >= cfg.optim.batch_size:
+                    anneal_priority_beta(buffer, cfg.replay.beta, cfg.replay.beta_end, frames / total)
+                    credit += n * cfg.optim.utd_ratio
+                    try:
+                        for _ in range(int(credit)):
+                            window.append(update(buffer))
+                    except NonFiniteError as err:
+                        err.frame, err.checkpoint = frames, last_ckpt["path"]
+                        raise
+                    credit -= int(credit)
+                    if cfg.collector.name == "multi_sync":
+                        collector.update_policy_weights_()
+                if frames >= next_log and window:
+                    log_window()
+                    window.clear()
+                    next_log = frames + cfg.logger.every
+                if frames >= next_eval:
+                    run_eval()
+                    next_eval = (frames // every_eval + 1) * every_eval
+                if frames >= next_ckpt:
+                    checkpoint()
+                    next_ckpt = (frames // every_ckpt + 1) * every_ckpt
+                progress.update(frames, n, curve[-1][1] if curve else None)
+                if stop.signum is not None:
+                    break
+        finally:
+            collector.shutdown()
+            progress.close()
+        if stop.signum is not None:
+            log.warning("received %s at frame %d: writing a final checkpoint", signal.Signals(stop.signum).name, frames)
+            if last_ckpt["frames"] != frames or last_ckpt["path"] is None:
+                checkpoint()
+            raise TrainingInterrupted(stop.signum, frames, last_ckpt["path"])
+
+        wall = time.perf_counter() - start
+        if cfg.eval.episodes > 0 and (not curve or curve[-1][0] != frames):
+            run_eval()
+        if every_ckpt > 0:
+            checkpoint()
+        final_returns = curve[-1] if curve else (frames, math.nan, math.nan)
+        summary = {
+            "frames": frames,
+            "wall_time_s": round(wall, 3),
+            "fps": round((frames - resumed_from) / wall, 2) if wall > 0 else None,
+            "eval_return_mean": final_returns[1],
+            "eval_return_std": final_returns[2],
+            "best_eval_return": max((c[1] for c in curve), default=math.nan),
+            "resumed_from_frames": resumed_from,
+            "seed": cfg.seed,
+            # every seed the run derives from ``seed`` (the collector's is offset by the frames
+            # it starts from, so a resumed run does not replay the first segment's episodes)
+            "seeds": {"torch": cfg.seed, "env": cfg.seed, "eval_env": cfg.seed + 10_000,
+                      "collector": cfg.seed + resumed_from},
+            "health_warnings": dict(monitor.counts),
+            "loss": cfg.loss.name,
+            "env": cfg.env.name,
+        }
+        _plot_curve(run_dir / "learning_curve.png", curve, f"{cfg.loss.name} on {cfg.env.name}")
+        _write_json(run_dir / "summary.json", summary)
     return summary

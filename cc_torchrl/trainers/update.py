@@ -10,19 +10,50 @@ from torchrl.objectives.utils import TargetNetUpdater
 from cc_torchrl.objectives import PairSoftUpdate, SACLoss, SD3Loss
 from cc_torchrl.objectives.common import ActorCriticLoss
 
-__all__ = ["UpdateStep"]
+__all__ = ["UpdateStep", "NonFiniteError"]
+
+
+class NonFiniteError(RuntimeError):
+    """A NaN or Inf loss or gradient; raised before the optimizer step, so no update is applied.
+
+    The update step fills ``term`` (``loss_qvalue``, ``loss_actor``, ...), ``kind`` (``loss`` or
+    ``gradient``), ``value`` and ``update``; the training loop adds ``frame`` and the last good
+    ``checkpoint``.
+    """
+
+    def __init__(self, term: str, kind: str, value: float, update: int) -> None:
+        super().__init__(term, kind, value, update)
+        self.term, self.kind, self.value, self.update = term, kind, value, update
+        self.frame: int | None = None
+        self.checkpoint: str | None = None
+
+    def __str__(self) -> str:
+        what = f"non-finite {self.term} ({self.value})" if self.kind == "loss" else (
+            f"non-finite gradient of {self.term} (norm {self.value})")
+        where = f"at update {self.update}" if self.frame is None else f"at frame {self.frame} (update {self.update})"
+        kept = (f"the last checkpoint, {self.checkpoint}, is intact" if self.checkpoint
+                else "no checkpoint had been written yet")
+        return (
+            f"{what} {where}: the run stopped without applying this update; {kept}. This usually means a NaN or "
+            "Inf reward or observation from the environment, or diverging critics: check the environment's "
+            "outputs, try a smaller optim.lr or env.reward_scale, optim.max_grad_norm, or "
+            "env.normalize_observations=true."
+        )
 
 
 class UpdateStep:
     """One update of an off-policy actor-critic, the same for all four losses.
 
-    Each call samples a batch, steps the critics on :meth:`value_loss`, writes the TD errors
+    Each call samples a batch, steps the critics on the loss's ``value_loss``, writes the TD errors
     back to a prioritized buffer, and every ``policy_delay`` calls steps the actor (and SAC's
     temperature) and moves the targets. TD3's delayed policy update is ``policy_delay=2``:
     the actor and the targets move only on actor steps.
 
     With ``sequential=True`` (SD3 only) a call runs the reference's schedule: pair 1 on one
     batch, then pair 2 on a fresh batch, each pass moving its own targets.
+
+    A NaN or Inf in any loss or gradient raises :class:`NonFiniteError`, naming the loss term,
+    before that optimizer steps: no update is applied from a non-finite value.
 
     Args:
         loss: the loss module.
@@ -103,21 +134,33 @@ class UpdateStep:
             opt.load_state_dict(state["optimizers"][key])
         self.target_updater.load_state_dict(state["target_updater"])
 
-    def _optimize(self, name: str, loss: torch.Tensor) -> torch.Tensor | None:
+    def _optimize(self, name: str, loss: torch.Tensor, term: str) -> torch.Tensor:
+        """Zero, backward, check, clip, step; returns the gradient norm (before clipping).
+
+        A non-finite loss or gradient raises :class:`NonFiniteError` before ``optimizer.step()``,
+        with the gradients cleared, so neither the parameters nor the optimizer's moments move.
+        """
         optimizer = self.optimizers[name]
         optimizer.zero_grad(set_to_none=True)
+        params = [p for group in optimizer.param_groups for p in group["params"]]
         loss.backward()
-        grad_norm = None
+        grads = [p.grad for p in params if p.grad is not None]
+        grad_norm = torch.nn.utils.get_total_norm(grads) if grads else torch.zeros((), device=loss.device)
+        if not bool(torch.isfinite(loss.detach()) & torch.isfinite(grad_norm)):  # one sync per optimizer step
+            optimizer.zero_grad(set_to_none=True)
+            if not torch.isfinite(loss.detach()):
+                raise NonFiniteError(term, "loss", float(loss.detach()), self.num_updates)
+            raise NonFiniteError(term, "gradient", float(grad_norm), self.num_updates)
         if self.max_grad_norm is not None:
-            params = [p for group in optimizer.param_groups for p in group["params"]]
-            grad_norm = torch.nn.utils.clip_grad_norm_(params, self.max_grad_norm)
+            torch.nn.utils.clip_grads_with_norm_(params, self.max_grad_norm, grad_norm)
         optimizer.step()
         return grad_norm
 
     def _pass(self, buffer: TensorDictReplayBuffer, batch: TensorDictBase, pair: int | None, actor_step: bool) -> dict:
         kwargs = {} if pair is None else {"pair": pair}
         loss_qvalue, metrics = self._value_loss(batch, **kwargs)
-        self._optimize("critic", loss_qvalue)
+        suffix = "" if pair is None else f" (pair {pair + 1})"
+        self._optimize("critic", loss_qvalue, self._critic_key + suffix)
         if "priority_weight" in batch.keys():  # sampled from a prioritized buffer
             buffer.update_tensordict_priority(batch)
         metrics = {k: v for k, v in metrics.items() if v.ndim == 0}
@@ -125,12 +168,12 @@ class UpdateStep:
         if actor_step:
             loss_actor, actor_metrics = self._actor_loss(batch, **kwargs)
             log_prob = actor_metrics.pop("log_prob", None)
-            self._optimize("actor", loss_actor)
+            self._optimize("actor", loss_actor, "loss_actor" + suffix)
             metrics.update(actor_metrics, loss_actor=loss_actor.detach())
             if isinstance(self.loss, SACLoss):
                 loss_alpha, alpha_metrics = self.loss.alpha_loss(log_prob, batch)
                 if "alpha" in self.optimizers:
-                    self._optimize("alpha", loss_alpha)
+                    self._optimize("alpha", loss_alpha, "loss_alpha")
                 metrics.update(alpha_metrics, loss_alpha=loss_alpha.detach())
             if isinstance(self.target_updater, PairSoftUpdate):
                 self.target_updater.step(pair=pair)

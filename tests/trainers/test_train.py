@@ -10,7 +10,7 @@ from cc_torchrl.trainers.loop import ConfigError, train
 from tests.conftest import compose_config, tiny
 
 SUMMARY_KEYS = {"frames", "wall_time_s", "fps", "eval_return_mean", "eval_return_std", "best_eval_return",
-                "resumed_from_frames", "seed", "loss", "env"}
+                "resumed_from_frames", "seed", "seeds", "health_warnings", "loss", "env"}
 
 
 def check_run(run_dir, loss, frames=300, resumed_from=0):
@@ -57,6 +57,16 @@ def test_resume_continues_a_stopped_run(tmp_path):
     resumed = compose_config(tiny(["resume=true"]))
     train(resumed, tmp_path)
     check_run(tmp_path, "sac", frames=300, resumed_from=150)
+
+
+def test_resume_with_a_memmap_buffer_outlives_the_checkpoint_it_came_from(tmp_path):
+    """The memory-mapped scratch files of the first run are replaced, and the resumed buffer is a
+    copy: keep=1 deletes the checkpoint it was loaded from while the run goes on."""
+    overrides = ["replay.storage=memmap", "eval.episodes=0", "checkpoint.keep=1", "checkpoint.every=50"]
+    train(compose_config(tiny(["collector.total_frames=150", *overrides], "td3")), tmp_path)
+    summary = train(compose_config(tiny(["resume=true", *overrides], "td3")), tmp_path)
+    assert (summary["frames"], summary["resumed_from_frames"]) == (300, 150)
+    assert [p.name for p in (tmp_path / "checkpoints").iterdir()] == ["frames_000000000300"]
 
 
 def test_resume_without_checkpoint_is_an_error(tmp_path):

@@ -1,0 +1,166 @@
+"""Checkpoints are atomic and complete; SIGKILL then resume=true loses nothing beyond the last one;
+SIGTERM and SIGINT write a final checkpoint and exit cleanly."""
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from cc_torchrl.configs.schema import ConfigError
+from cc_torchrl.data import make_replay_buffer
+from cc_torchrl.trainers.checkpoint import (CHECKPOINT_DIR, latest_checkpoint, load_checkpoint, read_state,
+                                            save_checkpoint)
+from cc_torchrl.trainers.loop import train
+from tests.conftest import compose_config, tiny
+from tests.reliability.helpers import cc_train_cmd, cli_env, run_cc_train
+
+
+def buffer_with(n):
+    rb = make_replay_buffer("prioritized", size=1000, batch_size=4)
+    rb.extend(TensorDict({"x": torch.arange(float(n))}, [n]))
+    return rb
+
+
+def names(run):
+    return sorted(p.name for p in (run / CHECKPOINT_DIR).iterdir())
+
+
+def test_a_save_killed_half_way_leaves_the_previous_checkpoint(tmp_path):
+    save_checkpoint(tmp_path, 100, {"frames": 100}, buffer_with(100))
+    save_checkpoint(tmp_path, 200, {"frames": 200}, buffer_with(200))
+    root = tmp_path / CHECKPOINT_DIR
+    # killed while writing frames 300: a partial temporary folder
+    (root / ".tmp_frames_000000000300").mkdir()
+    (root / ".tmp_frames_000000000300" / "state.pt").write_bytes(b"\x80partial")
+    assert latest_checkpoint(tmp_path) == root / "frames_000000000200"
+    # killed while replacing frames 200 by a newer save of the same frame count: the complete
+    # one was moved aside and the new one not yet renamed into place
+    (root / "frames_000000000200").rename(root / ".old_frames_000000000200")
+    assert latest_checkpoint(tmp_path) == root / ".old_frames_000000000200"
+    rb = make_replay_buffer("prioritized", size=1000, batch_size=4)
+    assert load_checkpoint(latest_checkpoint(tmp_path), rb)["frames"] == 200 and len(rb) == 200
+    # the next save tidies up: the displaced checkpoint is back, the partial one gone, keep=2
+    save_checkpoint(tmp_path, 300, {"frames": 300}, buffer_with(300))
+    assert names(tmp_path) == ["frames_000000000200", "frames_000000000300"]
+
+
+CHILD = """
+import sys, torch
+from tensordict import TensorDict
+from cc_torchrl.data import make_replay_buffer
+from cc_torchrl.trainers.checkpoint import save_checkpoint
+rb = make_replay_buffer("prioritized", size=100_000, batch_size=4)
+frames = 0
+while True:
+    frames += 5000
+    rb.extend(TensorDict({"x": torch.randn(5000, 64)}, [5000]))
+    save_checkpoint(sys.argv[1], frames, {"frames": frames, "w": torch.randn(256, 256)}, rb, keep=2)
+    print("saved", frames, flush=True)
+"""
+
+
+@pytest.mark.parametrize("delay", [1.3, 2.1])
+def test_sigkill_at_any_moment_of_a_save_leaves_a_complete_checkpoint(tmp_path, delay):
+    proc = subprocess.Popen([sys.executable, "-c", CHILD, str(tmp_path)], env=cli_env(), stdout=subprocess.PIPE,
+                            text=True)
+    while not (first := proc.stdout.readline()).startswith("saved"):  # the first save is complete
+        assert first, "the child ended"
+    time.sleep(delay)
+    proc.kill()
+    out, _ = proc.communicate()
+    done = [int(line.split()[1]) for line in [first, *out.splitlines()] if line.startswith("saved")]
+    path = latest_checkpoint(tmp_path)
+    rb = make_replay_buffer("prioritized", size=100_000, batch_size=4)
+    state = load_checkpoint(path, rb)
+    assert state["frames"] >= done[-1], "a checkpoint reported complete was lost"
+    assert len(rb) == min(state["frames"], 100_000) and rb.sample()["x"].shape == (4, 64)
+
+
+def wait_for_checkpoint(run, proc, timeout=90):
+    deadline = time.monotonic() + timeout
+    while latest_checkpoint(run) is None:
+        assert proc.poll() is None, proc.stderr.read() if proc.stderr else "cc-train ended early"
+        assert time.monotonic() < deadline, "no checkpoint appeared"
+        time.sleep(0.05)
+    return latest_checkpoint(run)
+
+
+def test_sigkill_then_resume_loses_nothing_beyond_the_last_checkpoint(tmp_path):
+    run = tmp_path / "run"
+    args = [*tiny(["collector.total_frames=600", "checkpoint.every=100", "eval.episodes=0"], "td3"),
+            f"hydra.run.dir={run}"]
+    proc = subprocess.Popen(cc_train_cmd(*args), cwd=tmp_path, env=cli_env(), stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True)
+    wait_for_checkpoint(run, proc)
+    proc.kill()
+    proc.communicate()
+    assert proc.returncode == -signal.SIGKILL
+    assert not (run / "summary.json").exists()
+    last = latest_checkpoint(run)
+    state = read_state(last)
+    frames = state["frames"]
+    rb = make_replay_buffer(size=1000, batch_size=32)
+    load_checkpoint(last, rb)
+    assert len(rb) == frames, "the replay buffer is not all in the checkpoint"
+    assert state["update"]["num_updates"] == max(frames - 100, 0), "one update per frame after the warm-up"
+
+    result = run_cc_train(*args, "resume=true", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr[-3000:]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["resumed_from_frames"] == frames and summary["frames"] == 600
+    assert read_state(latest_checkpoint(run))["update"]["num_updates"] == 500
+    for csv in (run / "logs").rglob("*.csv"):  # rows logged after the checkpoint were dropped, not repeated
+        steps = [int(line.split(",")[0]) for line in csv.read_text().splitlines()]
+        assert steps == sorted(set(steps)), f"{csv.name} repeats steps: {steps}"
+
+
+STOPS = [
+    (signal.SIGTERM, 0, "sync", False),  # what a scheduler sends: the main process only
+    (signal.SIGINT, 130, "sync", True),  # what Ctrl-C sends: the whole process group
+    (signal.SIGINT, 130, "multi_sync", True),  # ... the environment workers included
+]
+
+
+@pytest.mark.parametrize("sig, status, collector, group", STOPS, ids=["SIGTERM", "SIGINT", "SIGINT-multi_sync"])
+def test_sigterm_and_sigint_write_a_final_checkpoint_and_exit_cleanly(tmp_path, sig, status, collector, group):
+    run = tmp_path / "run"
+    args = [*tiny([f"collector={collector}", "collector.total_frames=3000", "checkpoint.every=200",
+                   "eval.episodes=0"], "td3"), f"hydra.run.dir={run}"]
+    proc = subprocess.Popen(cc_train_cmd(*args), cwd=tmp_path, env=cli_env(), stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    wait_for_checkpoint(run, proc)
+    (os.killpg if group else os.kill)(proc.pid, sig)
+    out, err = proc.communicate(timeout=60)
+    assert proc.returncode == status, err[-3000:]
+    assert "Traceback" not in out + err
+    lines = [line for line in err.splitlines() if line.startswith("cc-train")]
+    assert len(lines) == 1, err[-3000:]
+    if collector == "sync":  # (torchrl's workers warn about a future default of theirs)
+        assert err.splitlines() == lines
+    found = re.fullmatch(rf"cc-train: stopped by {sig.name} at frame (\d+); checkpoint written to (\S+); run again "
+                         r"with resume=true \(and the same hydra.run.dir\) to continue\.", lines[0])
+    assert found, lines[0]
+    frame, path = int(found.group(1)), Path(found.group(2))
+    assert 200 <= frame < 3000
+    assert latest_checkpoint(run) == path and read_state(path)["frames"] == frame
+    assert not (run / "summary.json").exists(), "an interrupted run is not a finished one"
+
+
+def test_resume_with_other_model_settings_is_refused(tmp_path):
+    train(compose_config(tiny(["collector.total_frames=150", "eval.episodes=0"], "td3")), tmp_path)
+    before = names(tmp_path), (tmp_path / "summary.json").read_text()
+    with pytest.raises(ConfigError) as caught:
+        train(compose_config(tiny(["resume=true", "optim.lr=0.001"], "td3")), tmp_path)
+    assert str(caught.value) == (
+        f"resume=true with optim.lr=0.001, but {tmp_path / CHECKPOINT_DIR / 'frames_000000000150'} was trained "
+        "with optim.lr=0.0003; expected the same value (on resume only the collector, eval, logger, checkpoint, "
+        "health, device and compile settings may change).")
+    assert (names(tmp_path), (tmp_path / "summary.json").read_text()) == before
