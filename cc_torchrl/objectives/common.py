@@ -169,7 +169,11 @@ def mlp_forward(x: Tensor, params: TensorDictBase, plan, prefix: tuple[str, ...]
             x = torch.baddbmm(bias.unsqueeze(-2), x, weight.mT)
         else:
             x = torch.addmm(bias, x, weight.t())
-        if act is not None:
+        if type(act) is nn.ReLU:
+            # in place: the matmul's output is not needed for its backward, and a fresh
+            # tensor per layer costs more than the ReLU on SD3's 2 x 2 x K x B candidates
+            x = torch.relu_(x)
+        elif act is not None:
             x = act(x)
     return x
 
