@@ -8,7 +8,7 @@ from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives.utils import TargetNetUpdater
 
 from cc_torchrl.objectives import PairSoftUpdate, SACLoss, SD3Loss
-from cc_torchrl.objectives.common import ActorCriticLoss
+from cc_torchrl.objectives.common import ActorCriticLoss, check_positive_int
 
 __all__ = ["UpdateStep", "NonFiniteError"]
 
@@ -102,8 +102,7 @@ class UpdateStep:
         sequential: bool = False,
         compile: bool = False,
     ) -> None:
-        if isinstance(policy_delay, bool) or not isinstance(policy_delay, int) or policy_delay < 1:
-            raise ValueError(f"loss.policy_delay={policy_delay!r} is not supported; expected an integer >= 1.")
+        check_positive_int("loss.policy_delay", policy_delay)
         if max_grad_norm is not None and not max_grad_norm > 0:
             raise ValueError(f"optim.max_grad_norm={max_grad_norm!r} is not supported; expected null or > 0.")
         if sequential and not isinstance(loss, SD3Loss):

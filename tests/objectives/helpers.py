@@ -125,6 +125,11 @@ def _member(params, member):
     return params if member is None else params[member]
 
 
+def clip(x: torch.Tensor, low: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
+    """``min(max(x, low), high)`` by hand, per dimension."""
+    return torch.maximum(torch.minimum(x, high), low)
+
+
 def squash(pre: torch.Tensor) -> torch.Tensor:
     """``low + (high - low) (tanh(x) + 1) / 2`` by hand."""
     return LOW + (HIGH - LOW) * (torch.tanh(pre) + 1) / 2

@@ -11,6 +11,7 @@ from tests.objectives.helpers import (
     HIGH,
     LOW,
     SPEC,
+    clip,
     columns,
     critics,
     deterministic_actor,
@@ -21,10 +22,6 @@ from tests.objectives.helpers import (
     raw_actor,
     raw_critic,
 )
-
-
-def clip(x, low, high):
-    return torch.maximum(torch.minimum(x, high), low)
 
 
 def make_sd3(keys=DEFAULT_KEYS, **kwargs):
