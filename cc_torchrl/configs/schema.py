@@ -368,7 +368,7 @@ class TrainConfig:
     seed: int = ranged(0, Range(0, integer=True))  #: seeds torch, the environments and the collector
     #: auto | cpu | cuda | cuda:N (must exist on this machine)
     device: str = ranged("auto", Check(lambda v: _device_problem(v) is None, "auto, cpu or an existing device"))
-    compile: bool = False  #: torch.compile the update step
+    compile: bool = False  #: torch.compile the update step's losses (equal to eager; slower than eager on CPU for now)
     resume: bool = False  #: continue from the latest checkpoint in the run directory
 
 
