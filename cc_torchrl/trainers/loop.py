@@ -121,10 +121,21 @@ def _trim_csv_logs(log_dir: Path, frames: int) -> None:
             os.replace(tmp, path)
 
 
+def _strict(value):
+    """NaN and infinities as ``null``: strict JSON, readable by any tool."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_strict(v) for v in value]
+    return value
+
+
 def _write_json(path: Path, data: dict) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     with open(tmp, "w") as f:
-        json.dump(data, f, indent=2)
+        json.dump(_strict(data), f, indent=2, allow_nan=False)
         f.flush()
         os.fsync(f.fileno())
     os.replace(tmp, path)

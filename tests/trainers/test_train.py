@@ -47,7 +47,8 @@ def test_memmap_storage_and_no_logger(tmp_path):
     train(compose_config(tiny(["replay.storage=memmap", "logger=none", "optim.utd_ratio=0.5",
                                "optim.max_grad_norm=1.0", "eval.episodes=0"])), tmp_path)
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert summary["frames"] == 300 and math.isnan(summary["eval_return_mean"])
+    assert summary["frames"] == 300 and summary["eval_return_mean"] is None  # strict JSON: null, not NaN
+    assert "NaN" not in (tmp_path / "summary.json").read_text()
 
 
 def test_resume_continues_a_stopped_run(tmp_path):
