@@ -18,7 +18,7 @@ from torchrl.envs import (
 )
 
 __all__ = [
-    "EnvError", "env_spec", "check_env", "check_env_name", "make_env", "observation_stats", "observation_dim",
+    "EnvError", "env_spec", "check_env", "make_env", "observation_stats", "observation_dim",
     "action_scale",
 ]
 
@@ -55,11 +55,6 @@ def env_spec(name: str) -> gym.envs.registration.EnvSpec:
             f"env.name={name!r} is not a registered gymnasium environment ({_one_line(err)}); expected a "
             "gymnasium id such as 'Pendulum-v1' or 'my_package.envs:MyEnv-v0'."
         ) from None
-
-
-def check_env_name(name: str) -> None:
-    """Fail early, with the id and a hint, for an id gymnasium does not know."""
-    env_spec(name)
 
 
 def _check_spaces(name: str, action_space: gym.Space, observation_space: gym.Space) -> None:
@@ -157,7 +152,7 @@ def make_env(
         >>> env.rollout(3)["next", "reward"].shape
         torch.Size([3, 1])
     """
-    check_env_name(name)
+    env_spec(name)  # an unknown id fails here, with a hint, before GymEnv's own error
     base = GymEnv(name, device=device)
     _check_action_space(name, base)
     env = TransformedEnv(base, DoubleToFloat())

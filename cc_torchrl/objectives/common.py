@@ -321,6 +321,11 @@ class ActorCriticLoss(LossModule):
         self._action_spec = action_spec
         self._make_vmap()
 
+    def _register_action_buffer(self, name: str, value: float | Tensor) -> None:
+        """Register ``value`` (a scalar or one value per action dimension) as a buffer beside the bounds."""
+        low = self.action_low
+        self.register_buffer(name, torch.as_tensor(value, dtype=low.dtype, device=low.device).clone())
+
     @staticmethod
     def _as_members(network, count: int | None, name: str):
         """Return the form ``convert_to_functional`` takes for an ensemble of ``count``."""

@@ -173,9 +173,8 @@ class SD3Loss(ActorCriticLoss):
         self.num_samples = num_samples
         self.beta = float(beta)
         self.importance_sampling = importance_sampling
-        as_buffer = lambda v: torch.as_tensor(v, dtype=self.action_low.dtype, device=self.action_low.device).clone()  # noqa: E731
-        self.register_buffer("policy_noise", as_buffer(policy_noise))
-        self.register_buffer("noise_clip", as_buffer(noise_clip))
+        self._register_action_buffer("policy_noise", policy_noise)
+        self._register_action_buffer("noise_clip", noise_clip)
 
     def _pairs(self, pair: int | None) -> slice:
         if pair is None:

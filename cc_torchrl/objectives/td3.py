@@ -123,11 +123,8 @@ class TD3Loss(ActorCriticLoss):
             reduction=reduction,
             use_prioritized_weights=use_prioritized_weights,
         )
-        self.register_buffer("policy_noise", self._noise_buffer(policy_noise))
-        self.register_buffer("noise_clip", self._noise_buffer(noise_clip))
-
-    def _noise_buffer(self, value: float | Tensor) -> Tensor:
-        return torch.as_tensor(value, dtype=self.action_low.dtype, device=self.action_low.device).clone()
+        self._register_action_buffer("policy_noise", policy_noise)
+        self._register_action_buffer("noise_clip", noise_clip)
 
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
         """``-Q_1(s, pi(s))``, the critics held fixed.

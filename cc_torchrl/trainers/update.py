@@ -114,7 +114,6 @@ class UpdateStep:
         self.max_grad_norm = max_grad_norm
         self.sequential = sequential
         self.num_updates = 0
-        self.compiled = compile
         self._value_loss = torch.compile(loss.value_loss) if compile else loss.value_loss
         self._actor_loss = torch.compile(loss.actor_loss) if compile else loss.actor_loss
 
