@@ -154,15 +154,21 @@ def gaussian_actor_plan(actor, action_key: NestedKey):
     return plan, extractor, prob
 
 
-def mlp_forward(x: Tensor, params: TensorDictBase, plan, prefix: tuple[str, ...], *, stacked: bool) -> Tensor:
-    """Run a :func:`mlp_plan` on raw tensors.
+def mlp_layers(params: TensorDictBase, plan, prefix: tuple[str, ...]) -> tuple[tuple[Tensor, Tensor, nn.Module | None], ...]:
+    """The ``(weight, bias, activation after it)`` of each layer of a :func:`mlp_plan`, read from ``params``."""
+    return tuple(
+        (params.get((*prefix, name, "weight")), params.get((*prefix, name, "bias")), act) for name, act in plan
+    )
+
+
+def mlp_forward(x: Tensor, layers, *, stacked: bool) -> Tensor:
+    """Run the :func:`mlp_layers` of a plain MLP on raw tensors.
 
     ``x`` is ``[N, D]`` or, with ``stacked`` parameters (leading ensemble dimension ``E``),
     ``[N, D]`` (every member on the same input) or ``[E, N, D]``; the output is ``[N, out]``
     or ``[E, N, out]``.
     """
-    for name, act in plan:
-        weight, bias = params.get((*prefix, name, "weight")), params.get((*prefix, name, "bias"))
+    for weight, bias, act in layers:
         if stacked:
             if x.dim() == 2:
                 x = x.expand(weight.shape[0], *x.shape)
@@ -337,6 +343,7 @@ class ActorCriticLoss(LossModule):
 
     def _make_plans(self) -> None:
         """Recognise the module shapes that run on raw tensors (they depend on the keys)."""
+        self.__dict__.pop("_cache_tensors", None)
         self._critic_plan = mlp_plan(self.critic)
         self._actor_plan = tanh_actor_plan(self.actor_network, self.tensor_keys.action)
         self._gaussian_plan = gaussian_actor_plan(self.actor_network, self.tensor_keys.action)
@@ -349,6 +356,35 @@ class ActorCriticLoss(LossModule):
         self._critic_paired = _functional(critic, (0, 0), randomness)
         if self.num_actor_nets is not None:
             self._actor_shared = _functional(self.actor_network, (None, 0), randomness)
+
+    def _tensors(self, params: TensorDictBase, what: str, build):
+        """``build(params)``: the raw tensors a fast path reads from ``params``, looked up once.
+
+        The tensors are the parameters themselves, which optimizers and target updaters move
+        in place, so the lookup is kept per parameter collection (``what`` names the use). The
+        cache is a TorchRL ``_cache`` entry: ``.to()`` and the like drop it, and so do
+        :meth:`load_state_dict` and a change of keys.
+        """
+        cache = self.__dict__.get("_cache_tensors")
+        if cache is None:
+            cache = self.__dict__["_cache_tensors"] = {}
+        key = (id(params), what)
+        hit = cache.get(key)
+        if hit is not None and hit[0] is params:  # the entry holds params, so its id is not reused
+            return hit[1]
+        if len(cache) >= 32:  # collections made afresh on every call would otherwise pile up
+            cache.clear()
+        value = build(params)
+        cache[key] = (params, value)
+        return value
+
+    def _critic_layers(self, params: TensorDictBase):
+        return self._tensors(params, "critic", lambda p: mlp_layers(p, self._critic_plan, ("module",)))
+
+    def load_state_dict(self, state_dict, *args, **kwargs):  # noqa: D102 (nn.Module's)
+        out = super().load_state_dict(state_dict, *args, **kwargs)
+        self._erase_cache()  # ``assign=True`` replaces the tensors the fast paths hold
+        return out
 
     def set_vmap_randomness(self, value) -> None:  # noqa: D102 (documented in TorchRL)
         super().set_vmap_randomness(value)
@@ -474,12 +510,10 @@ class ActorCriticLoss(LossModule):
         front: ``[P, *batch, A]``.
         """
         if self._actor_plan is not None:
-            plan, key = self._actor_plan
+            layers, low, high = self._tensors(params, "actor", self._actor_tensors)
             x = torch.cat([tensordict.get(k) for k in self.actor_network.in_keys], -1)
             flat = x.reshape(-1, x.shape[-1])
-            pre = mlp_forward(flat, params, plan, ("module", "0", "module"), stacked=stacked)
-            low = params.get(("module", "1", f"{key}_low"))
-            high = params.get(("module", "1", f"{key}_high"))
+            pre = mlp_forward(flat, layers, stacked=stacked)
             if stacked:
                 low, high = low.unsqueeze(-2), high.unsqueeze(-2)
             action = low + (high - low) * (pre.tanh() + 1) / 2
@@ -489,6 +523,11 @@ class ActorCriticLoss(LossModule):
             return self._actor_shared(td, params).get(self.tensor_keys.action)
         with params.to_module(self.actor_network, preserve_module_state=False):
             return self.actor_network(td).get(self.tensor_keys.action)
+
+    def _actor_tensors(self, params: TensorDictBase):
+        plan, key = self._actor_plan
+        bounds = params.get(("module", "1", f"{key}_low")), params.get(("module", "1", f"{key}_high"))
+        return mlp_layers(params, plan, ("module", "0", "module")), *bounds
 
     def _with_action(self, tensordict: TensorDictBase, action: Tensor, *, leading: int = 0) -> TensorDictBase:
         """The critic's inputs from ``tensordict``, with ``action`` in place of the batch's.
@@ -531,19 +570,22 @@ class ActorCriticLoss(LossModule):
         x = torch.cat([tensordict.get(key) for key in self.critic.in_keys], -1)
         if not self._stacked_critic:
             flat = x.reshape(-1, x.shape[-1])
-            return mlp_forward(flat, params, self._critic_plan, ("module",), stacked=False).reshape(1, *x.shape[:-1])
+            return mlp_forward(flat, self._critic_layers(params), stacked=False).reshape(1, *x.shape[:-1])
         lead = x.shape[1:-1] if paired else x.shape[:-1]
         x = x.reshape(x.shape[0], -1, x.shape[-1]) if paired else x.reshape(-1, x.shape[-1])
-        return mlp_forward(x, params, self._critic_plan, ("module",), stacked=True).reshape(-1, *lead)
+        return mlp_forward(x, self._critic_layers(params), stacked=True).reshape(-1, *lead)
 
     def _critic_member_values(self, tensordict: TensorDictBase, params: TensorDictBase, member: int = 0) -> Tensor:
         """Q values of one ensemble member, ``[*batch]``."""
+        if self._critic_plan is not None:
+            layers = self._critic_layers(params)
+            if self._stacked_critic:
+                layers = tuple((weight[member], bias[member], act) for weight, bias, act in layers)
+            x = torch.cat([tensordict.get(key) for key in self.critic.in_keys], -1)
+            out = mlp_forward(x.reshape(-1, x.shape[-1]), layers, stacked=False)
+            return out.reshape(x.shape[:-1])
         if self._stacked_critic:
             params = params[member]
-        if self._critic_plan is not None:
-            x = torch.cat([tensordict.get(key) for key in self.critic.in_keys], -1)
-            out = mlp_forward(x.reshape(-1, x.shape[-1]), params, self._critic_plan, ("module",), stacked=False)
-            return out.reshape(x.shape[:-1])
         td = tensordict.select(*self.critic.in_keys, strict=False)
         with params.to_module(self.critic, preserve_module_state=False):
             return self.critic(td).get(self.tensor_keys.state_action_value).squeeze(-1)

@@ -21,6 +21,7 @@ __all__ = [
     "softmax_weights",
     "effective_sample_size",
     "sac_soft_value",
+    "tanh_normal_rsample",
     "temperature_loss",
 ]
 
@@ -200,6 +201,54 @@ def sac_soft_value(q_min: Tensor, log_prob: Tensor, alpha: Tensor | float) -> Te
         tensor([2.])
     """
     return q_min - alpha * log_prob
+
+
+def tanh_normal_rsample(
+    loc: Tensor, scale: Tensor, mid: Tensor | None = None, half: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
+    r"""A reparameterized draw of a tanh-squashed Gaussian and its log-density.
+
+    With :math:`u = \mu + \sigma \epsilon`, :math:`\epsilon \sim \mathcal N(0, I)`, the action is
+    :math:`a = m + h \tanh(u)` (``mid`` :math:`m` and ``half`` :math:`h` map :math:`(-1, 1)` onto
+    the action bounds; both ``None`` for bounds of :math:`\pm 1`) and
+
+    .. math::
+
+        \log \pi(a) = \sum_j \Big[\log \mathcal N(u_j; \mu_j, \sigma_j)
+            - 2\big(\log 2 - u_j - \operatorname{softplus}(-2 u_j)\big) - \log h_j\Big],
+
+    the tanh Jacobian in its stable form. This is TorchRL's
+    :class:`~torchrl.modules.TanhNormal` (safe tanh) sampled through ``rsample_and_log_prob``,
+    written out: the same noise call and the same operations, so one seed gives the same
+    numbers, without building the distribution objects on every call.
+
+    Args:
+        loc: :math:`\mu`, ``[..., A]``.
+        scale: :math:`\sigma > 0`, ``[..., A]``.
+        mid: :math:`(\text{high} + \text{low}) / 2`, ``[A]``, or ``None``.
+        half: :math:`(\text{high} - \text{low}) / 2`, ``[A]``, or ``None``.
+
+    Returns:
+        ``(action, log_prob)``, ``[..., A]`` and ``[...]``.
+
+    Examples:
+        >>> torch.manual_seed(0)
+        <torch._C.Generator object at ...>
+        >>> action, log_prob = tanh_normal_rsample(torch.zeros(3, 2), torch.ones(3, 2))
+        >>> action.shape, log_prob.shape, bool(action.abs().max() < 1)
+        (torch.Size([3, 2]), torch.Size([3]), True)
+    """
+    from torchrl.modules.distributions.utils import safetanh_noeps
+
+    eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_()
+    pre = loc + eps * scale
+    action = safetanh_noeps(pre)
+    log_det = 2.0 * (math.log(2.0) - pre - torch.nn.functional.softplus(-2.0 * pre))
+    if half is not None:
+        action = mid + half * action
+        log_det = log_det + half.abs().log()
+    log_normal = -((pre - loc) ** 2) / (2 * scale**2) - scale.log() - math.log(math.sqrt(2 * math.pi))
+    return action, log_normal.sum(-1) - log_det.sum(-1)
 
 
 def temperature_loss(log_alpha: Tensor, log_prob: Tensor, target_entropy: Tensor | float) -> Tensor:

@@ -13,9 +13,30 @@ from torchrl.data.tensor_specs import TensorSpec
 from torchrl.modules.distributions.utils import rsample_and_log_prob
 
 from cc_torchrl.objectives import functional as F
-from cc_torchrl.objectives.common import ActorCriticLoss, action_bounds, mlp_forward
+from cc_torchrl.objectives.common import ActorCriticLoss, action_bounds, mlp_forward, mlp_layers
 
 __all__ = ["SACLoss"]
+
+
+def _tanh_normal_bounds(prob, device) -> tuple | None:
+    """``(mid, half)`` for :func:`~cc_torchrl.objectives.functional.tanh_normal_rsample`.
+
+    ``(None, None)`` for bounds of +-1; ``None`` where the actor's distribution is not a
+    :class:`~torchrl.modules.TanhNormal` with default options (it is then built as usual).
+    """
+    from torchrl.modules import TanhNormal
+
+    kwargs = dict(prob.distribution_kwargs)
+    low, high = kwargs.pop("low", -1.0), kwargs.pop("high", 1.0)
+    defaults = {"safe_tanh": True, "tanh_loc": False, "event_dims": None}
+    if prob.distribution_class is not TanhNormal or any(kwargs.get(k, v) != v for k, v in defaults.items()):
+        return None
+    if set(kwargs) - set(defaults) - {"upscale"}:
+        return None
+    low, high = torch.as_tensor(low, device=device), torch.as_tensor(high, device=device)
+    if bool((low == -1).all()) and bool((high == 1).all()):
+        return None, None
+    return (high + low) / 2, (high - low) / 2
 
 
 class SACLoss(ActorCriticLoss):
@@ -170,11 +191,21 @@ class SACLoss(ActorCriticLoss):
         """Reparameterized action, its log-probability and the policy's scale (if exposed)."""
         if self._gaussian_plan is not None:
             plan, extractor, prob = self._gaussian_plan
+            layers = self._tensors(params, "actor", lambda p: mlp_layers(p, plan, ("module", "0", "module", "0")))
             x = torch.cat([tensordict.get(k) for k in self.actor_network.in_keys], -1)
-            out = mlp_forward(x.reshape(-1, x.shape[-1]), params, plan, ("module", "0", "module", "0"), stacked=False)
-            loc, scale = (t.reshape(*x.shape[:-1], t.shape[-1]) for t in extractor(out))
-            dist = prob.distribution_class(loc=loc, scale=scale, **prob.distribution_kwargs)
-            action, log_prob = rsample_and_log_prob(dist)
+            flat = x.dim() != 2
+            out = mlp_forward(x.reshape(-1, x.shape[-1]) if flat else x, layers, stacked=False)
+            loc, scale = extractor(out)
+            if flat:
+                loc, scale = (t.reshape(*x.shape[:-1], t.shape[-1]) for t in (loc, scale))
+            if "_cache_tanh_normal_bounds" not in self.__dict__:  # a TorchRL cache: .to() drops it
+                self.__dict__["_cache_tanh_normal_bounds"] = _tanh_normal_bounds(prob, loc.device)
+            bounds = self.__dict__["_cache_tanh_normal_bounds"]
+            if bounds is not None:
+                action, log_prob = F.tanh_normal_rsample(loc, scale, *bounds)
+            else:
+                dist = prob.distribution_class(loc=loc, scale=scale, **prob.distribution_kwargs)
+                action, log_prob = rsample_and_log_prob(dist)
             return action, log_prob, scale
         td = tensordict.select(*self.actor_network.in_keys, strict=False)
         with params.to_module(self.actor_network, preserve_module_state=False):

@@ -13,6 +13,25 @@ from cc_torchrl.objectives.common import ActorCriticLoss, check_positive_int
 __all__ = ["UpdateStep", "NonFiniteError"]
 
 
+def _clear_grads(groups: list[list[torch.Tensor]]) -> None:
+    """``optimizer.zero_grad(set_to_none=True)`` for parameter lists, without its per-call overhead."""
+    for params in groups:
+        for p in params:
+            p.grad = None
+
+
+def _all_finite(loss: torch.Tensor, grads: list[torch.Tensor]) -> torch.Tensor:
+    """Whether ``loss`` and every gradient are finite, as a 0-d bool tensor (no sync).
+
+    The check :class:`torch.amp.GradScaler` makes before its optimizer steps, with a scale
+    of one: one pass over the gradients, where a total norm takes two.
+    """
+    found = (~torch.isfinite(loss)).to(loss.dtype)
+    if grads:
+        torch._amp_foreach_non_finite_check_and_unscale_(grads, found, torch.ones((), device=loss.device))
+    return found == 0
+
+
 class NonFiniteError(RuntimeError):
     """A NaN or Inf loss or gradient; raised before the optimizer step, so no update is applied.
 
@@ -132,33 +151,40 @@ class UpdateStep:
             opt.load_state_dict(state["optimizers"][key])
         self.target_updater.load_state_dict(state["target_updater"])
 
-    def _optimize(self, name: str, loss: torch.Tensor, term: str) -> torch.Tensor:
-        """Zero, backward, check, clip, step; returns the gradient norm (before clipping).
+    def _optimize(self, *terms: tuple[str, torch.Tensor, str]) -> None:
+        """Zero, backward, check, clip, step, for one or more ``(optimizer, loss, term)``.
 
-        A non-finite loss or gradient raises :class:`NonFiniteError` before ``optimizer.step()``,
-        with the gradients cleared, so neither the parameters nor the optimizer's moments move.
+        Terms optimized together (SAC's actor and temperature, whose losses share no
+        parameter) take one backward pass of their sum. A non-finite loss or gradient raises
+        :class:`NonFiniteError` before any of their ``optimizer.step()``, with the gradients
+        cleared, so neither the parameters nor the optimizers' moments move.
         """
-        optimizer = self.optimizers[name]
-        optimizer.zero_grad(set_to_none=True)
-        params = [p for group in optimizer.param_groups for p in group["params"]]
-        loss.backward()
-        grads = [p.grad for p in params if p.grad is not None]
-        grad_norm = torch.nn.utils.get_total_norm(grads) if grads else torch.zeros((), device=loss.device)
-        if not bool(torch.isfinite(loss.detach()) & torch.isfinite(grad_norm)):  # one sync per optimizer step
-            optimizer.zero_grad(set_to_none=True)
-            if not torch.isfinite(loss.detach()):
-                raise NonFiniteError(term, "loss", float(loss.detach()), self.num_updates)
-            raise NonFiniteError(term, "gradient", float(grad_norm), self.num_updates)
-        if self.max_grad_norm is not None:
-            torch.nn.utils.clip_grads_with_norm_(params, self.max_grad_norm, grad_norm)
-        optimizer.step()
-        return grad_norm
+        groups = [[p for group in self.optimizers[name].param_groups for p in group["params"]] for name, _, _ in terms]
+        _clear_grads(groups)
+        total = terms[0][1] if len(terms) == 1 else sum(loss for _, loss, _ in terms)
+        total.backward()
+        for (_, loss, term), params in zip(terms, groups, strict=True):
+            grads = [p.grad for p in params if p.grad is not None]
+            if self.max_grad_norm is not None:
+                grad_norm = torch.nn.utils.get_total_norm(grads) if grads else torch.zeros((), device=loss.device)
+                finite = torch.isfinite(loss.detach()) & torch.isfinite(grad_norm)
+            else:
+                finite = _all_finite(loss.detach(), grads)
+            if not bool(finite):  # one sync per optimizer
+                _clear_grads(groups)
+                if not torch.isfinite(loss.detach()):
+                    raise NonFiniteError(term, "loss", float(loss.detach()), self.num_updates)
+                raise NonFiniteError(term, "gradient", float(torch.nn.utils.get_total_norm(grads)), self.num_updates)
+            if self.max_grad_norm is not None:
+                torch.nn.utils.clip_grads_with_norm_(params, self.max_grad_norm, grad_norm)
+        for name, _, _ in terms:
+            self.optimizers[name].step()
 
     def _pass(self, buffer: TensorDictReplayBuffer, batch: TensorDictBase, pair: int | None, actor_step: bool) -> dict:
         kwargs = {} if pair is None else {"pair": pair}
         loss_qvalue, metrics = self._value_loss(batch, **kwargs)
         suffix = "" if pair is None else f" (pair {pair + 1})"
-        self._optimize("critic", loss_qvalue, self._critic_key + suffix)
+        self._optimize(("critic", loss_qvalue, self._critic_key + suffix))
         if "priority_weight" in batch.keys():  # sampled from a prioritized buffer
             buffer.update_tensordict_priority(batch)
         metrics = {k: v for k, v in metrics.items() if v.ndim == 0}
@@ -166,13 +192,14 @@ class UpdateStep:
         if actor_step:
             loss_actor, actor_metrics = self._actor_loss(batch, **kwargs)
             log_prob = actor_metrics.pop("log_prob", None)
-            self._optimize("actor", loss_actor, "loss_actor" + suffix)
-            metrics.update(actor_metrics, loss_actor=loss_actor.detach())
+            terms = [("actor", loss_actor, "loss_actor" + suffix)]
             if isinstance(self.loss, SACLoss):
                 loss_alpha, alpha_metrics = self.loss.alpha_loss(log_prob, batch)
                 if "alpha" in self.optimizers:
-                    self._optimize("alpha", loss_alpha, "loss_alpha")
+                    terms.append(("alpha", loss_alpha, "loss_alpha"))
                 metrics.update(alpha_metrics, loss_alpha=loss_alpha.detach())
+            self._optimize(*terms)
+            metrics.update(actor_metrics, loss_actor=loss_actor.detach())
             if isinstance(self.target_updater, PairSoftUpdate):
                 self.target_updater.step(pair=pair)
         return metrics
