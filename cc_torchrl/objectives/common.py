@@ -415,9 +415,25 @@ class ActorCriticLoss(LossModule):
         return frozen
 
     @property
-    def target_critic_params(self) -> TensorDictParams:
+    def target_critic_params(self) -> TensorDictBase:
         """The target critic parameters, stacked over the ensemble."""
-        return getattr(self, f"target_{self.critic_name}_params")
+        return self._target_params(self.critic_name)
+
+    @property
+    def target_actor_params(self) -> TensorDictBase:
+        """The target actor parameters (the actor's own, detached, without ``delay_actor``)."""
+        return self._target_params("actor_network")
+
+    def _target_params(self, name: str) -> TensorDictBase:
+        # TorchRL's ``target_<name>_params`` builds a fresh detached view on every access where
+        # the loss keeps no target copy; the view is kept, as a cache entry ``.to()`` drops
+        key = f"_cache_target_{name}"
+        params = self.__dict__.get(key)
+        if params is None:
+            params = getattr(self, f"target_{name}_params")
+            if not getattr(params, "uninitialized_keys", None):
+                self.__dict__[key] = params
+        return params
 
     # -- keys --------------------------------------------------------------------------------
 
@@ -551,23 +567,57 @@ class ActorCriticLoss(LossModule):
         keys = {*self.actor_network.in_keys, *self.critic.in_keys} - {self.tensor_keys.action}
         return tensordict.get("next").select(*keys, strict=False)
 
-    def _q_values(self, tensordict: TensorDictBase, params: TensorDictBase, *, paired: bool = False) -> Tensor:
+    def _critic_input(self, tensordict: TensorDictBase, action: Tensor | None, leading: int) -> Tensor:
+        """The critic's inputs concatenated (the plain-MLP path), ``action`` in place of the batch's.
+
+        The other inputs are broadcast to ``action``'s leading and extra dimensions, as in
+        :meth:`_with_action`; the concatenation is the one copy.
+        """
+        keys = self.critic.in_keys
+        if action is None:
+            return torch.cat([tensordict.get(key) for key in keys], -1)
+        action_key, batch, shape = self.tensor_keys.action, tensordict.batch_size, action.shape[:-1]
+        parts = []
+        for key in keys:
+            if key == action_key:
+                parts.append(action)
+                continue
+            value = tensordict.get(key)
+            if value.shape[:-1] != shape:
+                extra = len(shape) - leading - len(batch)
+                value = value.reshape(*([1] * leading), *batch, *([1] * extra), value.shape[-1])
+                value = value.expand(*shape, value.shape[-1])
+            parts.append(value)
+        return torch.cat(parts, -1)
+
+    def _q_values(
+        self,
+        tensordict: TensorDictBase,
+        params: TensorDictBase,
+        *,
+        paired: bool = False,
+        action: Tensor | None = None,
+        leading: int = 0,
+    ) -> Tensor:
         """Q values of the critic ensemble, ``[E, *batch]``.
 
         With ``paired=False`` every critic scores the same input; with ``paired=True`` the
         input carries the ensemble dimension in front and critic ``e`` scores slice ``e``.
+        With ``action``, the critics score it in place of the batch's action (see
+        :meth:`_with_action` for ``leading``).
         """
         if self._critic_plan is not None:
-            return self._mlp_q_values(tensordict, params, paired=paired)
+            return self._mlp_q_values(self._critic_input(tensordict, action, leading), params, paired=paired)
+        if action is not None:
+            tensordict = self._with_action(tensordict, action, leading=leading)
         td = tensordict.select(*self.critic.in_keys, strict=False)
         if not self._stacked_critic:
             return self._critic_member_values(td, params).unsqueeze(0)
         call = self._critic_paired if paired else self._critic_shared
         return call(td, params).get(self.tensor_keys.state_action_value).squeeze(-1)
 
-    def _mlp_q_values(self, tensordict: TensorDictBase, params: TensorDictBase, *, paired: bool) -> Tensor:
-        """:meth:`_q_values` for a plain MLP critic (:func:`mlp_plan`): batched matmuls."""
-        x = torch.cat([tensordict.get(key) for key in self.critic.in_keys], -1)
+    def _mlp_q_values(self, x: Tensor, params: TensorDictBase, *, paired: bool) -> Tensor:
+        """:meth:`_q_values` for a plain MLP critic (:func:`mlp_plan`) on its input ``x``: batched matmuls."""
         if not self._stacked_critic:
             flat = x.reshape(-1, x.shape[-1])
             return mlp_forward(flat, self._critic_layers(params), stacked=False).reshape(1, *x.shape[:-1])
@@ -575,15 +625,19 @@ class ActorCriticLoss(LossModule):
         x = x.reshape(x.shape[0], -1, x.shape[-1]) if paired else x.reshape(-1, x.shape[-1])
         return mlp_forward(x, self._critic_layers(params), stacked=True).reshape(-1, *lead)
 
-    def _critic_member_values(self, tensordict: TensorDictBase, params: TensorDictBase, member: int = 0) -> Tensor:
-        """Q values of one ensemble member, ``[*batch]``."""
+    def _critic_member_values(
+        self, tensordict: TensorDictBase, params: TensorDictBase, member: int = 0, *, action: Tensor | None = None
+    ) -> Tensor:
+        """Q values of one ensemble member, ``[*batch]`` (``action`` as in :meth:`_q_values`)."""
         if self._critic_plan is not None:
             layers = self._critic_layers(params)
             if self._stacked_critic:
                 layers = tuple((weight[member], bias[member], act) for weight, bias, act in layers)
-            x = torch.cat([tensordict.get(key) for key in self.critic.in_keys], -1)
+            x = self._critic_input(tensordict, action, 0)
             out = mlp_forward(x.reshape(-1, x.shape[-1]), layers, stacked=False)
             return out.reshape(x.shape[:-1])
+        if action is not None:
+            tensordict = self._with_action(tensordict, action)
         if self._stacked_critic:
             params = params[member]
         td = tensordict.select(*self.critic.in_keys, strict=False)

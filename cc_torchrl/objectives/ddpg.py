@@ -118,7 +118,7 @@ class DDPGLoss(ActorCriticLoss):
             ``(loss, metadata)``; metadata holds ``state_action_value_actor``.
         """
         action = self._act(tensordict, self.actor_network_params)
-        q = self._q_values(self._with_action(tensordict, action), self.frozen_critic_params)[0]
+        q = self._q_values(tensordict, self.frozen_critic_params, action=action)[0]
         loss = self._reduce(-q, tensordict)
         return loss, {"state_action_value_actor": q.detach().mean()}
 
@@ -133,8 +133,8 @@ class DDPGLoss(ActorCriticLoss):
         """
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
-            next_action = self._act(next_td, self.target_actor_network_params)
-            next_value = self._q_values(self._with_action(next_td, next_action), self.target_critic_params)[0]
+            next_action = self._act(next_td, self.target_actor_params)
+            next_value = self._q_values(next_td, self.target_critic_params, action=next_action)[0]
             target = self._bellman_target(tensordict, next_value)
         pred = self._q_values(tensordict, self.critic_params)
         loss, td_error = self._critic_loss(tensordict, pred, target)

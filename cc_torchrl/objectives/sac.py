@@ -221,7 +221,7 @@ class SACLoss(ActorCriticLoss):
             ``entropy`` and ``log_std_mean``.
         """
         action, log_prob, scale = self._sample(tensordict, self.actor_network_params)
-        q = self._q_values(self._with_action(tensordict, action), self.frozen_critic_params)
+        q = self._q_values(tensordict, self.frozen_critic_params, action=action)
         loss = self._reduce(self.alpha * log_prob - q.amin(0), tensordict)
         metadata = {"log_prob": log_prob.detach(), "entropy": -log_prob.detach().mean()}
         if scale is not None:
@@ -239,8 +239,8 @@ class SACLoss(ActorCriticLoss):
         """
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
-            next_action, next_log_prob, _ = self._sample(next_td, self.target_actor_network_params)
-            next_q = self._q_values(self._with_action(next_td, next_action), self.target_critic_params)
+            next_action, next_log_prob, _ = self._sample(next_td, self.target_actor_params)
+            next_q = self._q_values(next_td, self.target_critic_params, action=next_action)
             next_value = F.sac_soft_value(next_q.amin(0), next_log_prob, self.alpha)
             target = self._bellman_target(tensordict, next_value)
         pred = self._q_values(tensordict, self.critic_params)

@@ -176,17 +176,19 @@ class SD3Loss(ActorCriticLoss):
         self._register_action_buffer("policy_noise", policy_noise)
         self._register_action_buffer("noise_clip", noise_clip)
 
-    def _pairs(self, pair: int | None) -> slice:
+    @staticmethod
+    def _pairs(params: TensorDictBase, pair: int | None) -> TensorDictBase:
+        """``params`` of both pairs (``pair=None``: the collection itself) or of pair ``pair`` only."""
         if pair is None:
-            return slice(None)
+            return params
         if pair not in (0, 1):
             raise ValueError(f"pair={pair!r} is not supported; expected None, 0 or 1.")
-        return slice(pair, pair + 1)
+        return params[pair : pair + 1]
 
     def actions(self, tensordict: TensorDictBase, *, target: bool = False, pair: int | None = None) -> Tensor:
         """Both actors' actions, ``[P, *batch, A]`` (``P = 2``, or 1 with ``pair``)."""
-        params = self.target_actor_network_params if target else self.actor_network_params
-        return self._act(tensordict, params[self._pairs(pair)], stacked=True)
+        params = self.target_actor_params if target else self.actor_network_params
+        return self._act(tensordict, self._pairs(params, pair), stacked=True)
 
     def actor_loss(self, tensordict: TensorDictBase, pair: int | None = None) -> tuple[Tensor, dict[str, Tensor]]:
         """``-sum_i Q_i(s, pi_i(s))``: each actor against its own critic, the critics fixed.
@@ -198,10 +200,8 @@ class SD3Loss(ActorCriticLoss):
         Returns:
             ``(loss, metadata)``; metadata holds ``state_action_value_actor``.
         """
-        pairs = self._pairs(pair)
         action = self.actions(tensordict, pair=pair)
-        td = self._with_action(tensordict, action, leading=1)
-        q = self._q_values(td, self.frozen_critic_params[pairs], paired=True)
+        q = self._q_values(tensordict, self._pairs(self.frozen_critic_params, pair), paired=True, action=action, leading=1)
         loss = self._reduce(-q.sum(0), tensordict)
         return loss, {"state_action_value_actor": q.detach().mean()}
 
@@ -218,7 +218,6 @@ class SD3Loss(ActorCriticLoss):
             ``(loss, metadata)``; metadata holds ``target_value`` and ``next_state_value``
             (``[P, *batch]``), ``effective_samples`` and the critic diagnostics.
         """
-        pairs = self._pairs(pair)
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
             mu = self.actions(next_td, target=True, pair=pair)  # [P, *B, A]
@@ -226,13 +225,13 @@ class SD3Loss(ActorCriticLoss):
                 mu, self.num_samples, self.policy_noise, self.noise_clip, self.action_low, self.action_high
             )  # [P, *B, K, A]
             # one call: both target critics score every pair's K candidates -> [2, P, *B, K]
-            scores = self._q_values(self._with_action(next_td, candidates, leading=1), self.target_critic_params)
+            scores = self._q_values(next_td, self.target_critic_params, action=candidates, leading=1)
             q = scores.amin(0)
             log_density = F.gaussian_log_density(noise, self.policy_noise) if self.importance_sampling else None
             weights = F.softmax_weights(q, self.beta, log_density)
             next_value = (weights * q).sum(-1)  # [P, *B]
             target = self._bellman_target(tensordict, next_value)
-        pred = self._q_values(tensordict, self.critic_params[pairs])  # critic i on (s, a): [P, *B]
+        pred = self._q_values(tensordict, self._pairs(self.critic_params, pair))  # critic i on (s, a): [P, *B]
         loss, td_error = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(
@@ -300,8 +299,8 @@ class SD3Policy(TensorDictModuleBase):
         """Write the chosen action into ``tensordict``."""
         loss = self.loss
         actions = loss._act(tensordict, self.actor_params, stacked=True)  # [2, *B, A]
-        td = loss._with_action(tensordict, actions, leading=1)
-        q = loss._q_values(td, self.critic_params.detach(), paired=True)  # [2, *B]
+        critic = loss.frozen_critic_params if self.critic_params is loss.critic_params else self.critic_params.detach()
+        q = loss._q_values(tensordict, critic, paired=True, action=actions, leading=1)  # [2, *B]
         take_first = (q[0] >= q[1]).unsqueeze(-1)
         tensordict.set(self.action_key, torch.where(take_first, actions[0], actions[1]))
         return tensordict

@@ -133,7 +133,7 @@ class TD3Loss(ActorCriticLoss):
             ``(loss, metadata)``; metadata holds ``state_action_value_actor``.
         """
         action = self._act(tensordict, self.actor_network_params)
-        q = self._critic_member_values(self._with_action(tensordict, action), self.frozen_critic_params, 0)
+        q = self._critic_member_values(tensordict, self.frozen_critic_params, 0, action=action)
         loss = self._reduce(-q, tensordict)
         return loss, {"state_action_value_actor": q.detach().mean()}
 
@@ -148,10 +148,10 @@ class TD3Loss(ActorCriticLoss):
         """
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
-            mu = self._act(next_td, self.target_actor_network_params)
+            mu = self._act(next_td, self.target_actor_params)
             noise = torch.randn_like(mu) * self.policy_noise
             next_action = F.smoothed_target_action(mu, noise, self.noise_clip, self.action_low, self.action_high)
-            next_q = self._q_values(self._with_action(next_td, next_action), self.target_critic_params)
+            next_q = self._q_values(next_td, self.target_critic_params, action=next_action)
             next_value = next_q.amin(0)
             target = self._bellman_target(tensordict, next_value)
         pred = self._q_values(tensordict, self.critic_params)
