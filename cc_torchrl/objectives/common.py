@@ -154,7 +154,7 @@ def gaussian_actor_plan(actor, action_key: NestedKey):
     return plan, extractor, prob
 
 
-def mlp_layers(params: TensorDictBase, plan, prefix: tuple[str, ...]) -> tuple[tuple[Tensor, Tensor, nn.Module | None], ...]:
+def mlp_layers(params: TensorDictBase, plan, prefix: tuple[str, ...]) -> tuple[tuple[Tensor, Tensor, nn.Module | None]]:
     """The ``(weight, bias, activation after it)`` of each layer of a :func:`mlp_plan`, read from ``params``."""
     return tuple(
         (params.get((*prefix, name, "weight")), params.get((*prefix, name, "bias")), act) for name, act in plan
@@ -411,7 +411,9 @@ class ActorCriticLoss(LossModule):
         """
         frozen = self.__dict__.get("_cache_frozen_critic_params")
         if frozen is None:
-            frozen = self.__dict__["_cache_frozen_critic_params"] = self.critic_params.detach()
+            # ``.data``, not ``.detach()``: a locked tensordict keeps its ``detach()`` result, which
+            # would outlive a ``.double()`` or ``.to(device)`` of the loss
+            frozen = self.__dict__["_cache_frozen_critic_params"] = self.critic_params.data
         return frozen
 
     @property
@@ -526,13 +528,11 @@ class ActorCriticLoss(LossModule):
         front: ``[P, *batch, A]``.
         """
         if self._actor_plan is not None:
-            layers, low, high = self._tensors(params, "actor", self._actor_tensors)
+            layers, mid, half = self._tensors(params, "actor", self._actor_tensors)
             x = torch.cat([tensordict.get(k) for k in self.actor_network.in_keys], -1)
             flat = x.reshape(-1, x.shape[-1])
             pre = mlp_forward(flat, layers, stacked=stacked)
-            if stacked:
-                low, high = low.unsqueeze(-2), high.unsqueeze(-2)
-            action = low + (high - low) * (pre.tanh() + 1) / 2
+            action = torch.addcmul(mid, half, pre.tanh())  # low + (high - low) (tanh + 1) / 2
             return action.reshape(*action.shape[:-2], *x.shape[:-1], action.shape[-1])
         td = tensordict.select(*self.actor_network.in_keys, strict=False)
         if stacked:
@@ -541,9 +541,12 @@ class ActorCriticLoss(LossModule):
             return self.actor_network(td).get(self.tensor_keys.action)
 
     def _actor_tensors(self, params: TensorDictBase):
+        """The actor's layers and the centre and half-width of its bounds (stacked: ``[P, 1, A]``)."""
         plan, key = self._actor_plan
-        bounds = params.get(("module", "1", f"{key}_low")), params.get(("module", "1", f"{key}_high"))
-        return mlp_layers(params, plan, ("module", "0", "module")), *bounds
+        low, high = params.get(("module", "1", f"{key}_low")), params.get(("module", "1", f"{key}_high"))
+        if low.dim() > 1:
+            low, high = low.unsqueeze(-2), high.unsqueeze(-2)
+        return mlp_layers(params, plan, ("module", "0", "module")), (high + low) / 2, (high - low) / 2
 
     def _with_action(self, tensordict: TensorDictBase, action: Tensor, *, leading: int = 0) -> TensorDictBase:
         """The critic's inputs from ``tensordict``, with ``action`` in place of the batch's.

@@ -201,7 +201,8 @@ class SD3Loss(ActorCriticLoss):
             ``(loss, metadata)``; metadata holds ``state_action_value_actor``.
         """
         action = self.actions(tensordict, pair=pair)
-        q = self._q_values(tensordict, self._pairs(self.frozen_critic_params, pair), paired=True, action=action, leading=1)
+        critic = self._pairs(self.frozen_critic_params, pair)
+        q = self._q_values(tensordict, critic, paired=True, action=action, leading=1)
         loss = self._reduce(-q.sum(0), tensordict)
         return loss, {"state_action_value_actor": q.detach().mean()}
 
@@ -299,7 +300,7 @@ class SD3Policy(TensorDictModuleBase):
         """Write the chosen action into ``tensordict``."""
         loss = self.loss
         actions = loss._act(tensordict, self.actor_params, stacked=True)  # [2, *B, A]
-        critic = loss.frozen_critic_params if self.critic_params is loss.critic_params else self.critic_params.detach()
+        critic = loss.frozen_critic_params if self.critic_params is loss.critic_params else self.critic_params.data
         q = loss._q_values(tensordict, critic, paired=True, action=actions, leading=1)  # [2, *B]
         take_first = (q[0] >= q[1]).unsqueeze(-1)
         tensordict.set(self.action_key, torch.where(take_first, actions[0], actions[1]))

@@ -112,3 +112,44 @@ def test_sac_soft_value_and_temperature_loss_by_hand():
     per_sample.sum().backward()
     assert log_prob.grad is None, "log pi is a constant in the temperature loss"
     torch.testing.assert_close(log_alpha.grad, torch.tensor(6.0))
+
+
+@pytest.mark.parametrize("bounds", [None, (torch.tensor([-1.0, -2.0, 0.0]), torch.tensor([1.0, 0.5, 3.0]))],
+                         ids=["unit", "per-dimension"])
+def test_tanh_normal_rsample_is_torchrls_tanh_normal(bounds):
+    """The same noise and the same numbers as TorchRL's TanhNormal.rsample_and_log_prob, gradients too."""
+    from torchrl.modules import TanhNormal
+    from torchrl.modules.distributions.utils import rsample_and_log_prob
+
+    g = torch.Generator().manual_seed(0)
+    loc = (3 * torch.randn(64, 3, generator=g)).requires_grad_()  # some deep in the saturated tails
+    scale = (0.05 + torch.rand(64, 3, generator=g)).requires_grad_()
+    low, high = bounds if bounds is not None else (-torch.ones(3), torch.ones(3))
+    torch.manual_seed(1)
+    ref_action, ref_log_prob = rsample_and_log_prob(TanhNormal(loc=loc, scale=scale, low=low, high=high))
+    ref_grads = torch.autograd.grad((ref_action.sum() + ref_log_prob.sum()), (loc, scale))
+    torch.manual_seed(1)
+    mid_half = () if bounds is None else ((high + low) / 2, (high - low) / 2)
+    action, log_prob = F.tanh_normal_rsample(loc, scale, *mid_half)
+    grads = torch.autograd.grad((action.sum() + log_prob.sum()), (loc, scale))
+    if bounds is None:  # the same operations in the same order: equal to the last bit
+        assert torch.equal(action, ref_action) and torch.equal(log_prob, ref_log_prob)
+    torch.testing.assert_close(action, ref_action, atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(log_prob, ref_log_prob, atol=1e-5, rtol=1e-6)
+    for ours, theirs in zip(grads, ref_grads, strict=True):
+        torch.testing.assert_close(ours, theirs, atol=1e-5, rtol=1e-5)
+    assert ((action >= low) & (action <= high)).all()
+
+
+def test_tanh_normal_rsample_log_density_by_hand():
+    """log N(u; mu, sigma) - log|d a / d u| for a = m + h tanh(u), written out for one draw."""
+    loc, scale = torch.tensor([[0.3, -0.2]]), torch.tensor([[0.5, 1.5]])
+    mid, half = torch.tensor([0.0, 1.0]), torch.tensor([1.0, 2.0])
+    torch.manual_seed(3)
+    action, log_prob = F.tanh_normal_rsample(loc, scale, mid, half)
+    torch.manual_seed(3)
+    u = loc + torch.randn(1, 2) * scale
+    torch.testing.assert_close(action, mid + half * torch.tanh(u))
+    normal = -0.5 * ((u - loc) / scale) ** 2 - torch.log(scale) - 0.5 * math.log(2 * math.pi)
+    jacobian = torch.log(half * (1 - torch.tanh(u) ** 2))
+    torch.testing.assert_close(log_prob, (normal - jacobian).sum(-1))

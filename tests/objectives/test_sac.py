@@ -2,13 +2,17 @@ import math
 
 import pytest
 import torch
+from torchrl.data import Bounded
 from torchrl.objectives import SACLoss as TorchRLSACLoss
 
+from cc_torchrl.modules import make_tanh_normal_actor
 from cc_torchrl.objectives import SACLoss
 from tests.objectives.contract import LossContract, seeded
 from tests.objectives.helpers import (
     ACT_DIM,
     DEFAULT_KEYS,
+    HIDDEN,
+    OBS_DIM,
     SPEC,
     columns,
     critics,
@@ -126,9 +130,13 @@ def test_bad_temperature_settings_are_named(bad, field):
         SACLoss(stochastic_actor(), critics(2), **bad)
 
 
-def test_matches_torchrl_sac():
-    actor, qs = stochastic_actor(), critics(2)
-    kwargs = dict(action_spec=SPEC, loss_function="l2", alpha_init=0.5)
+@pytest.mark.parametrize("unit_bounds", [False, True], ids=["per-dimension bounds", "bounds of one"])
+def test_matches_torchrl_sac(unit_bounds):
+    spec = Bounded(-torch.ones(ACT_DIM), torch.ones(ACT_DIM), (ACT_DIM,)) if unit_bounds else SPEC
+    torch.manual_seed(0)
+    actor = make_tanh_normal_actor(OBS_DIM, spec, hidden_sizes=HIDDEN) if unit_bounds else stochastic_actor()
+    qs = critics(2)
+    kwargs = dict(action_spec=spec, loss_function="l2", alpha_init=0.5)
     ours, theirs = SACLoss(actor, qs, **kwargs), TorchRLSACLoss(actor, qs, num_qvalue_nets=2, **kwargs)
     td = make_batch()
     # both draw the next-state action first, then the current one: one seed, the same samples

@@ -103,3 +103,41 @@ def test_compiled_update_matches_eager():
         torch.testing.assert_close(out[0], out[1], atol=1e-5, rtol=1e-5)
         out = [step._actor_loss(batch.clone())[0] for step in steps]
         torch.testing.assert_close(out[0], out[1], atol=1e-5, rtol=1e-5)
+
+
+class OneBatch:
+    def __init__(self, batch):
+        self.batch = batch
+
+    def sample(self):
+        return self.batch.clone()
+
+
+def test_sac_update_is_the_three_separate_steps():
+    """The actor and the temperature share one backward pass: the same update as one pass each."""
+    losses = [SACLoss(stochastic_actor(), critics(2), action_spec=SPEC) for _ in range(2)]
+    optimizers = [build_optimizers(loss, OPTIM) for loss in losses]
+    updaters = [SoftUpdate(loss, tau=0.1) for loss in losses]
+    step = UpdateStep(losses[0], optimizers[0], updaters[0])
+    manual, opts = losses[1], optimizers[1]
+    batch = make_batch(32, seed=5)
+    for _ in range(3):
+        torch.manual_seed(0)
+        step(OneBatch(batch))
+        torch.manual_seed(0)
+        td = batch.clone()
+        opts["critic"].zero_grad()
+        manual.value_loss(td)[0].backward()
+        opts["critic"].step()
+        loss_actor, meta = manual.actor_loss(td)
+        opts["actor"].zero_grad()
+        loss_actor.backward()
+        opts["actor"].step()
+        loss_alpha, _ = manual.alpha_loss(meta["log_prob"], td)
+        opts["alpha"].zero_grad()
+        loss_alpha.backward()
+        opts["alpha"].step()
+        updaters[1].step()
+    for (key, ours), theirs in zip(losses[0].state_dict().items(), losses[1].state_dict().values(), strict=True):
+        torch.testing.assert_close(ours, theirs, atol=1e-6, rtol=1e-6, msg=key)
+    assert not torch.equal(losses[0].log_alpha, SACLoss(stochastic_actor(), critics(2), action_spec=SPEC).log_alpha)
