@@ -67,6 +67,9 @@ def action_bounds(action_spec: TensorSpec | None, action_key: NestedKey, owner: 
     return low.clone(), high.clone()
 
 
+#: ``(weight, bias, activation after it or None)`` of each layer of a plain MLP.
+Layers = tuple[tuple[Tensor, Tensor, nn.Module | None], ...]
+
 _PLAIN_ACTIVATIONS = (nn.ReLU, nn.Tanh, nn.ELU, nn.GELU, nn.SiLU, nn.LeakyReLU)
 
 
@@ -154,14 +157,14 @@ def gaussian_actor_plan(actor, action_key: NestedKey):
     return plan, extractor, prob
 
 
-def mlp_layers(params: TensorDictBase, plan, prefix: tuple[str, ...]) -> tuple[tuple[Tensor, Tensor, nn.Module | None]]:
+def mlp_layers(params: TensorDictBase, plan, prefix: tuple[str, ...]) -> Layers:
     """The ``(weight, bias, activation after it)`` of each layer of a :func:`mlp_plan`, read from ``params``."""
     return tuple(
         (params.get((*prefix, name, "weight")), params.get((*prefix, name, "bias")), act) for name, act in plan
     )
 
 
-def mlp_forward(x: Tensor, layers, *, stacked: bool) -> Tensor:
+def mlp_forward(x: Tensor, layers: Layers, *, stacked: bool) -> Tensor:
     """Run the :func:`mlp_layers` of a plain MLP on raw tensors.
 
     ``x`` is ``[N, D]`` or, with ``stacked`` parameters (leading ensemble dimension ``E``),
