@@ -268,7 +268,11 @@ class SACLoss(ActorCriticLoss):
             loss = self._reduce_loss(per_sample)
         else:
             loss = self._reduce(per_sample, tensordict)
-        return loss, {"alpha": self.alpha}
+        # read, not clamped in place: the actor's graph may still hold log_alpha for its backward
+        # (UpdateStep runs one backward for both losses)
+        with torch.no_grad():
+            alpha = self.log_alpha.clamp(self.min_log_alpha, self.max_log_alpha).exp()
+        return loss, {"alpha": alpha}
 
     @dispatch
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:

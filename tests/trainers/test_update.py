@@ -141,3 +141,18 @@ def test_sac_update_is_the_three_separate_steps():
     for (key, ours), theirs in zip(losses[0].state_dict().items(), losses[1].state_dict().values(), strict=True):
         torch.testing.assert_close(ours, theirs, atol=1e-6, rtol=1e-6, msg=key)
     assert not torch.equal(losses[0].log_alpha, SACLoss(stochastic_actor(), critics(2), action_spec=SPEC).log_alpha)
+
+
+def test_compiled_sac_update_matches_eager():
+    """Whole steps (one backward for actor and temperature), compiled against eager."""
+    losses = [SACLoss(stochastic_actor(), critics(2), action_spec=SPEC) for _ in range(2)]
+    steps = [UpdateStep(loss, build_optimizers(loss, OPTIM), SoftUpdate(loss, tau=0.1), compile=flag)
+             for loss, flag in zip(losses, (False, True), strict=True)]
+    batch = make_batch(32, seed=5)
+    with torch._inductor.config.patch(fallback_random=True):  # the compiled graphs draw eager's noise
+        for _ in range(2):
+            for step in steps:
+                torch.manual_seed(0)
+                step(OneBatch(batch))
+    for (key, eager), compiled in zip(losses[0].state_dict().items(), losses[1].state_dict().values(), strict=True):
+        torch.testing.assert_close(compiled, eager, atol=1e-5, rtol=1e-5, msg=key)
