@@ -368,6 +368,8 @@ class ActorCriticLoss(LossModule):
         cache is a TorchRL ``_cache`` entry: ``.to()`` and the like drop it, and so do
         :meth:`load_state_dict` and a change of keys.
         """
+        if torch.compiler.is_compiling():  # a traced graph holds the tensors itself
+            return build(params)
         cache = self.__dict__.get("_cache_tensors")
         if cache is None:
             cache = self.__dict__["_cache_tensors"] = {}
@@ -412,6 +414,8 @@ class ActorCriticLoss(LossModule):
         They share storage with :attr:`critic_params`, so optimizer steps show through; the
         view is made once (and dropped by ``.to()`` and the like, with TorchRL's caches).
         """
+        if torch.compiler.is_compiling():
+            return self.critic_params.detach()
         frozen = self.__dict__.get("_cache_frozen_critic_params")
         if frozen is None:
             # ``.data``, not ``.detach()``: a locked tensordict keeps its ``detach()`` result, which
@@ -432,6 +436,8 @@ class ActorCriticLoss(LossModule):
     def _target_params(self, name: str) -> TensorDictBase:
         # TorchRL's ``target_<name>_params`` builds a fresh detached view on every access where
         # the loss keeps no target copy; the view is kept, as a cache entry ``.to()`` drops
+        if torch.compiler.is_compiling():
+            return getattr(self, f"target_{name}_params")
         key = f"_cache_target_{name}"
         params = self.__dict__.get(key)
         if params is None:

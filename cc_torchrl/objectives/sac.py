@@ -198,10 +198,8 @@ class SACLoss(ActorCriticLoss):
             loc, scale = extractor(out)
             if flat:
                 loc, scale = (t.reshape(*x.shape[:-1], t.shape[-1]) for t in (loc, scale))
-            if "_cache_tanh_normal_bounds" not in self.__dict__:  # a TorchRL cache: .to() drops it
-                self.__dict__["_cache_tanh_normal_bounds"] = _tanh_normal_bounds(prob, loc.device)
-            bounds = self.__dict__["_cache_tanh_normal_bounds"]
-            if bounds is not None:
+            if self._tanh_normal:
+                bounds = () if self._tanh_mid is None else (self._tanh_mid, self._tanh_half)
                 action, log_prob = F.tanh_normal_rsample(loc, scale, *bounds)
             else:
                 dist = prob.distribution_class(loc=loc, scale=scale, **prob.distribution_kwargs)
@@ -212,6 +210,17 @@ class SACLoss(ActorCriticLoss):
             dist = self.actor_network.get_dist(td)
         action, log_prob = rsample_and_log_prob(dist)
         return action, log_prob, getattr(dist, "scale", None)
+
+    def _make_plans(self) -> None:
+        super()._make_plans()
+        bounds = None
+        if self._gaussian_plan is not None:
+            bounds = _tanh_normal_bounds(self._gaussian_plan[2], self.action_low.device)
+        self._tanh_normal = bounds is not None
+        mid, half = bounds if bounds is not None else (None, None)
+        # not persistent: derived from the actor's own distribution arguments, moved by .to()
+        self.register_buffer("_tanh_mid", mid, persistent=False)
+        self.register_buffer("_tanh_half", half, persistent=False)
 
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
         """``alpha log pi(a~|s) - min_i Q_i(s, a~)``, the critics and alpha held fixed.

@@ -133,8 +133,18 @@ class UpdateStep:
         self.max_grad_norm = max_grad_norm
         self.sequential = sequential
         self.num_updates = 0
-        self._value_loss = torch.compile(loss.value_loss) if compile else loss.value_loss
-        self._actor_loss = torch.compile(loss.actor_loss) if compile else loss.actor_loss
+        self._value_loss, self._actor_loss = loss.value_loss, loss.actor_loss
+        if compile:
+            # two functions of their own: TorchRL wraps both methods in one function, and
+            # torch.compile keeps its graphs per code object
+
+            def value_loss(batch, **kwargs):
+                return loss.value_loss(batch, **kwargs)
+
+            def actor_loss(batch, **kwargs):
+                return loss.actor_loss(batch, **kwargs)
+
+            self._value_loss, self._actor_loss = torch.compile(value_loss), torch.compile(actor_loss)
 
     def state_dict(self) -> dict:
         """Optimizer states, the update counter and the target updater's progress."""
