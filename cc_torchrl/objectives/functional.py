@@ -214,13 +214,14 @@ def tanh_normal_rsample(
 
     .. math::
 
-        \log \pi(a) = \sum_j \Big[\log \mathcal N(u_j; \mu_j, \sigma_j)
+        \log \pi(a) = \sum_j \Big[-\tfrac12 \epsilon_j^2 - \log \sigma_j - \tfrac12 \log 2\pi
             - 2\big(\log 2 - u_j - \operatorname{softplus}(-2 u_j)\big) - \log h_j\Big],
 
-    the tanh Jacobian in its stable form. This is TorchRL's
-    :class:`~torchrl.modules.TanhNormal` (safe tanh) sampled through ``rsample_and_log_prob``,
-    written out: the same noise call and the same operations, so one seed gives the same
-    numbers, without building the distribution objects on every call.
+    the Gaussian density at :math:`u` and the tanh Jacobian in its stable form. This is the
+    density of TorchRL's :class:`~torchrl.modules.TanhNormal` drawn by
+    ``rsample_and_log_prob``, with the same noise call (one seed, the same draw), written as
+    one function instead of distribution objects built on every call; the numbers agree to
+    float rounding. The log-density never inverts the tanh, so saturated actions stay finite.
 
     Args:
         loc: :math:`\mu`, ``[..., A]``.
@@ -238,17 +239,16 @@ def tanh_normal_rsample(
         >>> action.shape, log_prob.shape, bool(action.abs().max() < 1)
         (torch.Size([3, 2]), torch.Size([3]), True)
     """
-    from torchrl.modules.distributions.utils import safetanh_noeps
-
     eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_()
-    pre = loc + eps * scale
-    action = safetanh_noeps(pre)
-    log_det = 2.0 * (math.log(2.0) - pre - torch.nn.functional.softplus(-2.0 * pre))
+    pre = torch.addcmul(loc, eps, scale)
+    action = pre.tanh()
+    # the terms without a gradient first: -eps^2 / 2 - log(2 pi) / 2 - 2 log 2 (- log h)
+    const = eps.square().mul_(-0.5).sub_(0.5 * math.log(2 * math.pi) + 2 * math.log(2.0))
     if half is not None:
-        action = mid + half * action
-        log_det = log_det + half.abs().log()
-    log_normal = -((pre - loc) ** 2) / (2 * scale**2) - scale.log() - math.log(math.sqrt(2 * math.pi))
-    return action, log_normal.sum(-1) - log_det.sum(-1)
+        action = torch.addcmul(mid, half, action)
+        const = const - half.log()
+    log_prob = (2 * (pre + torch.nn.functional.softplus(-2 * pre)) - scale.log() + const).sum(-1)
+    return action, log_prob
 
 
 def temperature_loss(log_alpha: Tensor, log_prob: Tensor, target_entropy: Tensor | float) -> Tensor:
