@@ -575,9 +575,12 @@ class ActorCriticLoss(LossModule):
         return td
 
     def _next_inputs(self, tensordict: TensorDictBase) -> TensorDictBase:
-        """The next-state entries the actor and critics read."""
-        keys = {*self.actor_network.in_keys, *self.critic.in_keys} - {self.tensor_keys.action}
-        return tensordict.get("next").select(*keys, strict=False)
+        """The next-state entries the actor and critics read.
+
+        The batch's own ``"next"`` entry: the fast paths only read from it, and the module
+        paths select their inputs into a new tensordict before they write.
+        """
+        return tensordict.get("next")
 
     def _critic_input(self, tensordict: TensorDictBase, action: Tensor | None, leading: int) -> Tensor:
         """The critic's inputs concatenated (the plain-MLP path), ``action`` in place of the batch's.
@@ -668,8 +671,12 @@ class ActorCriticLoss(LossModule):
             ``(loss, td_error)``.
         """
         target = target.expand_as(pred)
-        per_sample = distance_loss(pred, target, loss_function=self.loss_function).sum(0)
-        td_error = (pred.detach() - target).abs().amax(0)
+        delta = pred - target
+        if self.loss_function == "l2":
+            per_sample = delta.square().sum(0)  # what mse_loss computes, with delta reused
+        else:
+            per_sample = distance_loss(pred, target, loss_function=self.loss_function).sum(0)
+        td_error = delta.detach().abs().amax(0)
         tensordict.set(self.tensor_keys.priority, td_error)
         return self._reduce(per_sample, tensordict), td_error
 
@@ -682,13 +689,15 @@ class ActorCriticLoss(LossModule):
     def _critic_diagnostics(pred: Tensor, target: Tensor, td_error: Tensor) -> dict[str, Tensor]:
         """Detached summaries of the critic ensemble (DESIGN.md section 4)."""
         pred = pred.detach()
+        q_min, q_max = torch.aminmax(pred)
         out = {
             "q_mean": pred.mean(),
-            "q_max": pred.max(),
-            "q_min": pred.min(),
+            "q_max": q_max,
+            "q_min": q_min,
             "target_mean": target.detach().mean(),
             "td_error_mean": td_error.mean(),
         }
         if pred.shape[0] > 1:
-            out["q_gap"] = (pred.amax(0) - pred.amin(0)).mean()
+            low, high = torch.aminmax(pred, dim=0)
+            out["q_gap"] = (high - low).mean()
         return out

@@ -46,8 +46,7 @@ def td0_target(reward: Tensor, terminated: Tensor, next_value: Tensor, gamma: fl
         ...            torch.tensor([10.0, 10.0]), 0.9)
         tensor([10.,  1.])
     """
-    not_terminated = (~terminated.bool()).to(next_value.dtype)
-    return reward + gamma * not_terminated * next_value
+    return torch.where(terminated.bool(), reward, reward + gamma * next_value)
 
 
 def smoothed_target_action(

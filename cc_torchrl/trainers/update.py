@@ -24,9 +24,10 @@ def _all_finite(loss: torch.Tensor, grads: list[torch.Tensor]) -> torch.Tensor:
     """Whether ``loss`` and every gradient are finite, as a 0-d bool tensor (no sync).
 
     The check :class:`torch.amp.GradScaler` makes before its optimizer steps, with a scale
-    of one: one pass over the gradients, where a total norm takes two.
+    of one: one pass over the gradients, where a total norm takes two. The flag starts at
+    ``0 * loss``: zero for a finite loss, NaN otherwise.
     """
-    found = (~torch.isfinite(loss)).to(loss.dtype)
+    found = (loss * 0).float()
     if grads:
         torch._amp_foreach_non_finite_check_and_unscale_(grads, found, torch.ones((), device=loss.device))
     return found == 0

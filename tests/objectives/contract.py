@@ -103,6 +103,16 @@ class LossContract:
         assert not td["td_error"].requires_grad
         torch.testing.assert_close(td["td_error"], expected, atol=ATOL, rtol=1e-5)
 
+    def test_the_batch_gains_the_priority_and_nothing_else(self):
+        loss = self.make_loss()
+        td = make_batch()
+        keys, next_keys = set(td.keys(True, True)), set(td["next"].keys(True, True))
+        before = td.clone()
+        seeded(loss, td)
+        assert set(td.keys(True, True)) == keys | {"td_error"}
+        assert set(td["next"].keys(True, True)) == next_keys
+        assert (td.exclude("td_error") == before).all()
+
     @pytest.mark.parametrize("method", ["value_loss", "actor_loss"])
     def test_priority_weight_is_a_weighted_mean_of_the_unreduced_loss(self, method):
         loss_none = self.make_loss(reduction="none")

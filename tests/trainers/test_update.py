@@ -1,5 +1,7 @@
 """The update step: policy delay, priorities, SD3's sequential schedule."""
 
+import math
+
 import pytest
 import torch
 from torchrl.objectives import SoftUpdate
@@ -156,3 +158,16 @@ def test_compiled_sac_update_matches_eager():
                 step(OneBatch(batch))
     for (key, eager), compiled in zip(losses[0].state_dict().items(), losses[1].state_dict().values(), strict=True):
         torch.testing.assert_close(compiled, eager, atol=1e-5, rtol=1e-5, msg=key)
+
+
+@pytest.mark.parametrize("loss, grad, finite", [
+    (1.0, 1.0, True), (-0.0, 0.0, True), (math.nan, 1.0, False), (-math.inf, 1.0, False),
+    (1.0, math.inf, False), (1.0, math.nan, False)])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_the_finiteness_check(loss, grad, finite, dtype):
+    from cc_torchrl.trainers.update import _all_finite
+
+    grads = [torch.ones(3, dtype=dtype), torch.tensor([[0.5, grad]], dtype=dtype)]
+    assert bool(_all_finite(torch.tensor(loss, dtype=dtype), grads)) is finite
+    assert bool(_all_finite(torch.tensor(loss, dtype=dtype), [])) is math.isfinite(loss)
+    assert grads[1][0, 0] == 0.5, "the gradients are left as they are"
