@@ -622,6 +622,10 @@ class ActorCriticLoss(LossModule):
         :meth:`_with_action` for ``leading``).
         """
         if self._critic_plan is not None:
+            if action is not None and not paired and self._stacked_critic:
+                extra = action.dim() - 1 - leading - len(tensordict.batch_size)
+                if extra > 0:  # SD3's candidates: many actions per state
+                    return self._mlp_q_values_per_state(tensordict, action, params, leading, extra)
             return self._mlp_q_values(self._critic_input(tensordict, action, leading), params, paired=paired)
         if action is not None:
             tensordict = self._with_action(tensordict, action, leading=leading)
@@ -639,6 +643,42 @@ class ActorCriticLoss(LossModule):
         lead = x.shape[1:-1] if paired else x.shape[:-1]
         x = x.reshape(x.shape[0], -1, x.shape[-1]) if paired else x.reshape(-1, x.shape[-1])
         return mlp_forward(x, self._critic_layers(params), stacked=True).reshape(-1, *lead)
+
+    def _mlp_q_values_per_state(
+        self, tensordict: TensorDictBase, action: Tensor, params: TensorDictBase, leading: int, extra: int
+    ) -> Tensor:
+        """:meth:`_q_values` of many actions per state, the state part of the first layer once per state.
+
+        ``W [s, a] + b = (W_s s + b) + W_a a``: the state part is computed for the batch and
+        broadcast over the ``leading`` and ``extra`` dimensions of ``action``, so the first
+        layer's matmul is only as wide as the action, not the whole input.
+        """
+        layers = self._critic_layers(params)
+        (weight, bias, act), rest = layers[0], layers[1:]
+        action_key, batch = self.tensor_keys.action, tensordict.batch_size
+        states, columns, offset = [], None, 0
+        for key in self.critic.in_keys:
+            if key == action_key:
+                columns = slice(offset, offset + action.shape[-1])
+                offset += action.shape[-1]
+                continue
+            value = tensordict.get(key)
+            states.append(value.reshape(-1, value.shape[-1]))
+            offset += value.shape[-1]
+        w_action = weight[..., columns]
+        w_state = torch.cat([weight[..., : columns.start], weight[..., columns.stop :]], -1)
+        state = torch.cat(states, -1) if len(states) > 1 else states[0]
+        members, width = weight.shape[0], weight.shape[1]
+        state_part = torch.baddbmm(bias.unsqueeze(-2), state.expand(members, *state.shape), w_state.mT)
+        flat = action.reshape(-1, action.shape[-1]).expand(members, -1, -1)
+        x = torch.bmm(flat, w_action.mT).view(members, *action.shape[:-1], width)
+        x = x.add_(state_part.view(members, *([1] * leading), *batch, *([1] * extra), width))
+        if type(act) is nn.ReLU:
+            x = torch.relu_(x)
+        elif act is not None:
+            x = act(x)
+        out = mlp_forward(x.view(members, -1, width), rest, stacked=True)
+        return out.reshape(members, *action.shape[:-1])
 
     def _critic_member_values(
         self, tensordict: TensorDictBase, params: TensorDictBase, member: int = 0, *, action: Tensor | None = None

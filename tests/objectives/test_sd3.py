@@ -10,6 +10,7 @@ from tests.objectives.helpers import (
     DEFAULT_KEYS,
     HIGH,
     LOW,
+    OBS_DIM,
     SPEC,
     clip,
     columns,
@@ -158,8 +159,27 @@ def test_one_batched_critic_call_scores_every_candidate(num_samples):
         seeded(loss.value_loss, make_batch())
     layers = len(loss._critic_plan)
     # target actors (both at once), the 2 x 2 x K target scores, Q_i(s, a): one matmul per
-    # layer each, however many candidates and members
-    assert counter.count == 3 * layers
+    # layer each, however many candidates and members, plus the state part of the scores'
+    # first layer, computed once per state
+    assert counter.count == 3 * layers + 1
+
+
+@pytest.mark.parametrize("action_first", [False, True])
+def test_the_state_part_once_per_state_is_the_whole_first_layer(action_first):
+    """``W [s, a] + b = (W_s s + b) + W_a a``, wherever the action sits among the critic's inputs."""
+    from torchrl.modules import MLP, ValueOperator
+
+    torch.manual_seed(0)
+    keys = ["action", "observation"] if action_first else ["observation", "action"]
+    critic = ValueOperator(MLP(in_features=OBS_DIM + ACT_DIM, out_features=1, num_cells=[16, 16]), in_keys=keys)
+    loss = SD3Loss(deterministic_actor(), critic, action_spec=SPEC, num_samples=7)
+    assert loss._critic_plan is not None
+    td = make_batch()
+    candidates = torch.randn(2, BATCH, 7, ACT_DIM)
+    per_state = loss._q_values(td, loss.critic_params, action=candidates, leading=1)
+    whole = loss._mlp_q_values(loss._critic_input(td, candidates, 1), loss.critic_params, paired=False)
+    assert per_state.shape == (2, 2, BATCH, 7)
+    torch.testing.assert_close(per_state, whole, atol=1e-5, rtol=1e-5)
 
 
 def test_generic_critic_scores_every_candidate_in_one_vmapped_call():
