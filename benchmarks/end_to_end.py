@@ -9,12 +9,14 @@ Needs ``pip install stable-baselines3`` (the ``bench`` extra). Run from the repo
 
     python -m benchmarks.end_to_end                     # SAC and TD3, 3,000 frames, 2 rounds
     python -m benchmarks.end_to_end --algos sac --frames 5000 --rounds 3 --json out.json
+    python -m benchmarks.end_to_end --markdown benchmarks/results/end_to_end.md
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import statistics
 import subprocess
 import sys
@@ -57,6 +59,24 @@ def commands(algo: str, frames: int, warmup: int, run_dir: str) -> dict[str, lis
     return {"cc_torchrl": cc, "stable-baselines3": sb3}
 
 
+def markdown(rows: list[dict], rounds: int) -> str:
+    """The results as a Markdown table, headed by the command that produced them."""
+    command = shlex.join(["python", "-m", "benchmarks.end_to_end", *sys.argv[1:]])
+    lines = [
+        f"Command: `{command}` (HalfCheetah-v5, 256-256 networks, batch 256, one update per collected "
+        "frame, CPU, evaluation/checkpoints/logging off; whole-process wall time, start-up included; "
+        f"median of {rounds} alternating rounds).",
+        "",
+        "| algo | frames | cc_torchrl frames/s | Stable-Baselines3 frames/s | ratio | target |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for row in rows:
+        lines.append(f"| {row['algo'].upper()} | {row['frames']} ({row['warmup']} warm-up) | "
+                     f"{row['cc_torchrl frames/s']:.1f} | {row['stable-baselines3 frames/s']:.1f} | "
+                     f"{row['ratio']:.2f}x | 1.5x |")
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algos", nargs="+", default=["sac", "td3"])
@@ -64,6 +84,7 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=1000)
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--json", default=None)
+    parser.add_argument("--markdown", default=None, help="also write the table here")
     args = parser.parse_args()
     rows = []
     for algo in args.algos:
@@ -85,6 +106,9 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump(rows, f, indent=2)
+    if args.markdown:
+        with open(args.markdown, "w") as f:
+            f.write(markdown(rows, args.rounds))
 
 
 if __name__ == "__main__":

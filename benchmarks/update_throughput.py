@@ -15,6 +15,7 @@ Run from the repository root::
 
     python -m benchmarks.update_throughput                 # all four, HalfCheetah sizes
     python -m benchmarks.update_throughput --losses sac --rounds 9 --json out.json
+    python -m benchmarks.update_throughput --rounds 9 --markdown benchmarks/results/update_throughput.md
 """
 
 from __future__ import annotations
@@ -22,8 +23,11 @@ from __future__ import annotations
 import argparse
 import copy
 import json
+import math
 import platform
+import shlex
 import statistics
+import sys
 import time
 import warnings
 
@@ -45,6 +49,8 @@ from cc_torchrl.trainers.update import UpdateStep
 
 # HalfCheetah-v5
 OBS_DIM, ACT_DIM = 17, 6
+#: The issue's targets, cc_torchrl against the baseline (eager).
+TARGETS = {"ddpg": 1.4, "td3": 1.6, "sac": 1.6, "sd3": 1.3}
 OPTIM = {"lr": 3e-4, "actor_lr": None, "critic_lr": None, "alpha_lr": None, "critic_weight_decay": 0.0}
 
 
@@ -131,6 +137,97 @@ class _MLP(nn.Sequential):
         super().__init__(*layers)
 
 
+class PlainUpdate:
+    """The same update hand-written in plain PyTorch: raw tensors, no tensordicts, no checks.
+
+    Stacked critics run as one batched matmul per layer, Adam is fused and the soft target
+    update one ``torch._foreach_lerp_``; there is no priority write, no diagnostics and no
+    non-finite guard. It is the eager cost of the arithmetic alone, a reference for how much
+    of a loss module's time is the formula and how much the rest.
+    """
+
+    def __init__(self, name: str, hidden, batch: TensorDict, gamma=0.99, tau=0.005):
+        self.name, self.gamma, self.tau = name, gamma, tau
+        members = 1 if name == "ddpg" else 2
+        out = 2 * ACT_DIM if name == "sac" else ACT_DIM
+        self.actor = self._layers([OBS_DIM, *hidden, out], None)
+        self.critic = self._layers([OBS_DIM + ACT_DIM, *hidden, 1], members)
+        self.target_critic = [p.detach().clone() for p in self.critic]
+        self.target_actor = [p.detach().clone() for p in self.actor]
+        self.optimizers = [torch.optim.Adam(self.critic, lr=3e-4, fused=True),
+                           torch.optim.Adam(self.actor, lr=3e-4, fused=True)]
+        self.log_alpha = torch.zeros((), requires_grad=True)
+        if name == "sac":
+            self.optimizers.append(torch.optim.Adam([self.log_alpha], lr=3e-4, fused=True))
+        self.s, self.a = batch["observation"], batch["action"]
+        self.r, self.s2 = batch["next", "reward"].squeeze(-1), batch["next", "observation"]
+        self.not_done = 1.0 - batch["next", "terminated"].squeeze(-1).float()
+
+    @staticmethod
+    def _layers(sizes, members):
+        params = []
+        for a, b in zip(sizes[:-1], sizes[1:], strict=True):
+            shape = (b, a) if members is None else (members, b, a)
+            params += [((torch.rand(shape) * 2 - 1) / math.sqrt(a)).requires_grad_(),
+                       ((torch.rand(shape[:-1]) * 2 - 1) / math.sqrt(a)).requires_grad_()]
+        return params
+
+    @staticmethod
+    def _mlp(x, p):
+        for i in range(0, len(p), 2):
+            x = torch.addmm(p[i + 1], x, p[i].t())
+            x = torch.relu_(x) if i + 2 < len(p) else x
+        return x
+
+    @staticmethod
+    def _q(s, a, p):
+        x = torch.cat([s, a], -1).expand(p[0].shape[0], -1, -1)
+        for i in range(0, len(p), 2):
+            x = torch.baddbmm(p[i + 1].unsqueeze(-2), x, p[i].mT)
+            x = torch.relu_(x) if i + 2 < len(p) else x
+        return x.squeeze(-1)
+
+    def _sample(self, s, p):
+        loc, raw = self._mlp(s, p).chunk(2, -1)
+        scale = F.softplus(raw + 0.5413) + 1e-4
+        eps = torch.randn_like(loc)
+        u = loc + scale * eps
+        log_prob = (-0.5 * eps**2 - scale.log() - 0.5 * math.log(2 * math.pi)
+                    - 2 * (math.log(2) - u - F.softplus(-2 * u))).sum(-1)
+        return u.tanh(), log_prob
+
+    def _step(self, optimizer, loss):
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    def __call__(self):
+        alpha = self.log_alpha.detach().exp()
+        with torch.no_grad():
+            if self.name == "sac":
+                a2, log_prob2 = self._sample(self.s2, self.actor)
+                v2 = self._q(self.s2, a2, self.target_critic).amin(0) - alpha * log_prob2
+            else:
+                a2 = self._mlp(self.s2, self.target_actor).tanh()
+                if self.name == "td3":
+                    a2 = (a2 + (0.2 * torch.randn_like(a2)).clamp(-0.5, 0.5)).clamp(-1, 1)
+                v2 = self._q(self.s2, a2, self.target_critic).amin(0)
+            y = self.r + self.gamma * self.not_done * v2
+        self._step(self.optimizers[0], ((self._q(self.s, self.a, self.critic) - y) ** 2).mean(-1).sum())
+        frozen = [p.detach() for p in self.critic]
+        if self.name == "sac":
+            a, log_prob = self._sample(self.s, self.actor)
+            actor_loss = (alpha * log_prob - self._q(self.s, a, frozen).amin(0)).mean()
+            self._step(self.optimizers[1], actor_loss)
+            self._step(self.optimizers[2], -(self.log_alpha * (log_prob.detach() - ACT_DIM)).mean())
+        else:
+            self._step(self.optimizers[1], -self._q(self.s, self._mlp(self.s, self.actor).tanh(), frozen)[0].mean())
+        with torch.no_grad():
+            torch._foreach_lerp_(self.target_critic, frozen, self.tau)
+            if self.name != "sac":
+                torch._foreach_lerp_(self.target_actor, [p.detach() for p in self.actor], self.tau)
+
+
 class SD3Reference:
     """A plain-PyTorch port of the authors' SD3 update (two pairs, K candidates, no IS).
 
@@ -208,6 +305,32 @@ def matmul_peak(size: int = 1024, seconds: float = 1.0) -> float:
     return 2 * size**3 * rate(lambda: a @ b, seconds)
 
 
+def markdown(rows: list[dict], peak: float, threads: int) -> str:
+    """The results as a Markdown table, headed by the command that produced them."""
+    command = shlex.join(["python", "-m", "benchmarks.update_throughput", *sys.argv[1:]])
+    extra = [k for k in ("cc_torchrl compiled", "plain PyTorch") if any(f"{k} updates/s" in row for row in rows)]
+    head = ["loss", "baseline", "batch", "hidden", "GFLOP / update", "cc_torchrl updates/s", "baseline updates/s"]
+    head += [f"{k} updates/s" for k in extra]
+    head += ["ratio", "target", "share of the matmul peak"]
+    lines = [
+        f"Command: `{command}` (HalfCheetah-v5 sizes; eager unless marked compiled; {threads} threads; "
+        "one update = losses, backward, optimizer steps, target update, actor every step for both "
+        "contenders; rounds alternate in one process; median per-round ratio).",
+        "",
+        "| " + " | ".join(head) + " |",
+        "| " + " | ".join("---" for _ in head) + " |",
+    ]
+    for row in rows:
+        cells = [row["loss"].upper(), row["baseline"], str(row["batch"]), "-".join(map(str, row["hidden"])),
+                 f"{row['gflop_per_update']:.2f}", f"{row['cc_torchrl updates/s']:.1f}",
+                 f"{row['baseline updates/s']:.1f}"]
+        cells += [f"{row[f'{k} updates/s']:.1f}" if f"{k} updates/s" in row else "-" for k in extra]
+        cells += [f"{row['ratio']:.2f}x", f"{TARGETS[row['loss']]}x", f"{row['peak_fraction']:.0%}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", f"Matmul peak measured in the same process (float32, 1024-cube): {peak / 1e9:.0f} GFLOP/s."]
+    return "\n".join(lines) + "\n"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--losses", nargs="+", default=["ddpg", "td3", "sac", "sd3"])
@@ -218,7 +341,10 @@ def main() -> None:
     parser.add_argument("--sd3-batch-size", type=int, default=100, help="the SD3 paper's")
     parser.add_argument("--sd3-hidden", type=int, nargs="+", default=[400, 300], help="the SD3 paper's")
     parser.add_argument("--compile", action="store_true", help="also time cc_torchrl with torch.compile")
+    parser.add_argument("--plain", action="store_true",
+                        help="also time the same update hand-written in plain PyTorch (DDPG, TD3, SAC)")
     parser.add_argument("--json", default=None)
+    parser.add_argument("--markdown", default=None, help="also write the table here")
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
     torch.manual_seed(0)
@@ -234,6 +360,8 @@ def main() -> None:
         contenders["baseline"] = SD3Reference(hidden, batch) if sd3 else torchrl_stock(name, hidden, batch)
         if args.compile:
             contenders["cc_torchrl compiled"] = ours(name, hidden, batch, compile=True)
+        if args.plain and not sd3:
+            contenders["plain PyTorch"] = PlainUpdate(name, hidden, batch)
         rates = {k: [] for k in contenders}
         for _ in range(args.rounds):
             for key, fn in contenders.items():
@@ -257,6 +385,9 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump({"peak_gflops": peak / 1e9, "threads": torch.get_num_threads(), "rows": rows}, f, indent=2)
+    if args.markdown:
+        with open(args.markdown, "w") as f:
+            f.write(markdown(rows, peak, torch.get_num_threads()))
 
 
 if __name__ == "__main__":
