@@ -187,6 +187,13 @@ def mlp_forward(x: Tensor, layers: Layers, *, stacked: bool) -> Tensor:
     return x
 
 
+def cat_entries(tensordict: TensorDictBase, keys) -> Tensor:
+    """The entries under ``keys`` concatenated on the last dimension (a single entry as it is)."""
+    if len(keys) == 1:
+        return tensordict.get(keys[0])
+    return torch.cat([tensordict.get(key) for key in keys], -1)
+
+
 def _functional(module: TensorDictModule, in_dims: tuple, randomness: str):
     """``vmap`` a tensordict module over a stack of parameters (and optionally inputs)."""
 
@@ -538,7 +545,7 @@ class ActorCriticLoss(LossModule):
         """
         if self._actor_plan is not None:
             layers, mid, half = self._tensors(params, "actor", self._actor_tensors)
-            x = torch.cat([tensordict.get(k) for k in self.actor_network.in_keys], -1)
+            x = cat_entries(tensordict, self.actor_network.in_keys)
             flat = x.reshape(-1, x.shape[-1])
             pre = mlp_forward(flat, layers, stacked=stacked)
             action = torch.addcmul(mid, half, pre.tanh())  # low + (high - low) (tanh + 1) / 2
@@ -590,7 +597,7 @@ class ActorCriticLoss(LossModule):
         """
         keys = self.critic.in_keys
         if action is None:
-            return torch.cat([tensordict.get(key) for key in keys], -1)
+            return cat_entries(tensordict, keys)
         action_key, batch, shape = self.tensor_keys.action, tensordict.batch_size, action.shape[:-1]
         parts = []
         for key in keys:

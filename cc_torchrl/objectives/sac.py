@@ -13,7 +13,7 @@ from torchrl.data.tensor_specs import TensorSpec
 from torchrl.modules.distributions.utils import rsample_and_log_prob
 
 from cc_torchrl.objectives import functional as F
-from cc_torchrl.objectives.common import ActorCriticLoss, action_bounds, mlp_forward, mlp_layers
+from cc_torchrl.objectives.common import ActorCriticLoss, cat_entries, action_bounds, mlp_forward, mlp_layers
 
 __all__ = ["SACLoss"]
 
@@ -192,7 +192,7 @@ class SACLoss(ActorCriticLoss):
         if self._gaussian_plan is not None:
             plan, extractor, prob = self._gaussian_plan
             layers = self._tensors(params, "actor", lambda p: mlp_layers(p, plan, ("module", "0", "module", "0")))
-            x = torch.cat([tensordict.get(k) for k in self.actor_network.in_keys], -1)
+            x = cat_entries(tensordict, self.actor_network.in_keys)
             flat = x.dim() != 2
             out = mlp_forward(x.reshape(-1, x.shape[-1]) if flat else x, layers, stacked=False)
             loc, scale = extractor(out)
