@@ -355,6 +355,7 @@ class ActorCriticLoss(LossModule):
         """Recognise the module shapes that run on raw tensors (they depend on the keys)."""
         self.__dict__.pop("_cache_tensors", None)
         self._critic_plan = mlp_plan(self.critic)
+        self._critic_reads_action = self.tensor_keys.action in self.critic.in_keys
         self._actor_plan = tanh_actor_plan(self.actor_network, self.tensor_keys.action)
         self._gaussian_plan = gaussian_actor_plan(self.actor_network, self.tensor_keys.action)
 
@@ -371,7 +372,8 @@ class ActorCriticLoss(LossModule):
         """``build(params)``: the raw tensors a fast path reads from ``params``, looked up once.
 
         The tensors are the parameters themselves, which optimizers and target updaters move
-        in place, so the lookup is kept per parameter collection (``what`` names the use). The
+        in place (and values derived from constant buffers, such as the centre of the action
+        bounds), so the lookup is kept per parameter collection (``what`` names the use). The
         cache is a TorchRL ``_cache`` entry: ``.to()`` and the like drop it, and so do
         :meth:`load_state_dict` and a change of keys.
         """
@@ -629,7 +631,7 @@ class ActorCriticLoss(LossModule):
         :meth:`_with_action` for ``leading``).
         """
         if self._critic_plan is not None:
-            if action is not None and not paired and self._stacked_critic:
+            if action is not None and not paired and self._stacked_critic and self._critic_reads_action:
                 extra = action.dim() - 1 - leading - len(tensordict.batch_size)
                 if extra > 0:  # SD3's candidates: many actions per state
                     return self._mlp_q_values_per_state(tensordict, action, params, leading, extra)

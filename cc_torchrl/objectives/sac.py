@@ -13,7 +13,7 @@ from torchrl.data.tensor_specs import TensorSpec
 from torchrl.modules.distributions.utils import rsample_and_log_prob
 
 from cc_torchrl.objectives import functional as F
-from cc_torchrl.objectives.common import ActorCriticLoss, cat_entries, action_bounds, mlp_forward, mlp_layers
+from cc_torchrl.objectives.common import ActorCriticLoss, action_bounds, cat_entries, mlp_forward, mlp_layers
 
 __all__ = ["SACLoss"]
 
