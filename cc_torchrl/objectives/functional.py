@@ -30,7 +30,8 @@ def td0_target(reward: Tensor, terminated: Tensor, next_value: Tensor, gamma: fl
     """One-step Bellman target ``r + gamma * (1 - terminated) * V(s')``.
 
     Only ``terminated`` stops bootstrapping: a transition cut by a time limit (truncated, not
-    terminated) still bootstraps from its next state.
+    terminated) still bootstraps from its next state. A terminated transition's target is its
+    reward, whatever ``next_value`` holds there.
 
     Args:
         reward: rewards, any shape.

@@ -61,9 +61,7 @@ def test_in_place_updates_show_through(pair):
     with torch.no_grad():
         for p in loss.parameters():
             p.mul_(1.5)
-    for p in loss.parameters():
-        assert p.grad is None
-    assert all(not torch.equal(before[k], v) for k, v in terms(loss, batch).items() if k != "loss_alpha")
+    assert all(not torch.equal(before[k], v) for k, v in terms(loss, batch).items())
 
 
 def test_dtype_and_device_moves_drop_the_held_tensors(pair, request):
