@@ -16,6 +16,12 @@ def test_td0_target_by_hand():
     torch.testing.assert_close(F.td0_target(reward, terminated, next_value, 0.9), torch.tensor([10.0, -2.0, -3.1]))
 
 
+def test_td0_target_of_a_terminated_transition_is_its_reward_whatever_follows():
+    out = F.td0_target(torch.tensor([1.5, 2.0]), torch.tensor([[1.0], [0.0]]).squeeze(-1),
+                       torch.tensor([math.nan, 3.0]), 0.5)
+    torch.testing.assert_close(out, torch.tensor([1.5, 3.5]))
+
+
 def test_td0_target_broadcasts_over_a_pair_dimension():
     out = F.td0_target(torch.ones(3), torch.tensor([False, True, False]), torch.full((2, 3), 2.0), 0.5)
     torch.testing.assert_close(out, torch.tensor([[2.0, 1.0, 2.0], [2.0, 1.0, 2.0]]))
