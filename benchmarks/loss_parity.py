@@ -3,13 +3,15 @@
 Not a test (the tests assert the same comparisons within tolerances); this prints the actual
 numbers, for the record. Run from the repository root:
 
-    python -m benchmarks.loss_parity [--seeds 20] [--json out.json]
+    python -m benchmarks.loss_parity [--seeds 20] [--json out.json] [--markdown out.md]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shlex
+import sys
 import warnings
 
 import torch
@@ -84,10 +86,25 @@ def against_torchrl(seeds: int) -> dict[str, dict[str, float]]:
     return rows
 
 
+def markdown(results: dict, seeds: int) -> str:
+    """The results as Markdown, headed by the command that produced them."""
+    command = shlex.join(["python", "-m", "benchmarks.loss_parity", *sys.argv[1:]])
+    lines = [f"Command: `{command}` (float32; the largest absolute difference over {seeds} seeds).", ""]
+    titles = {"reference": "Against an independent plain-tensor computation of each formula:",
+              "torchrl": "Against TorchRL's own losses on the same networks (the same random draws):"}
+    for title, rows in results.items():
+        lines += [titles[title], "", "| loss | largest differences |", "| --- | --- |"]
+        lines += [f"| {name} | " + ", ".join(f"{k} {v:.1e}" for k, v in worst.items()) + " |"
+                  for name, worst in rows.items()]
+        lines.append("")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--json", default=None)
+    parser.add_argument("--markdown", default=None, help="also write the tables here")
     args = parser.parse_args()
     warnings.filterwarnings("ignore")
     results = {"reference": against_reference(args.seeds), "torchrl": against_torchrl(args.seeds)}
@@ -99,6 +116,9 @@ def main() -> None:
     if args.json:
         with open(args.json, "w") as f:
             json.dump(results, f, indent=2)
+    if args.markdown:
+        with open(args.markdown, "w") as f:
+            f.write(markdown(results, args.seeds))
 
 
 if __name__ == "__main__":
