@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from cc_torchrl.configs import GROUP_SCHEMAS, HealthConfig, TrainConfig
-from cc_torchrl.configs.schema import CheckpointConfig, ConfigError, EvalConfig, _checks, validate
+from cc_torchrl.configs.schema import CheckpointConfig, ConfigError, EvalConfig, _checks, resolve_device, validate
 from cc_torchrl.envs import EnvError, check_env
 from cc_torchrl.trainers.loop import train
 from tests.conftest import compose_config, tiny
@@ -164,3 +164,9 @@ def test_every_key_has_a_range(schema):
 def test_every_shipped_option_validates(group, option):
     # the paper presets warm up for 10k frames: they are meant for the MuJoCo tasks' 1M frames
     validate(compose_config([f"{group}={option}", *(["env=hopper"] if group == "experiment" else [])]))
+
+
+@pytest.mark.parametrize("available, expected", [(True, "cuda"), (False, "cpu")])
+def test_device_auto_takes_cuda_where_there_is_one(monkeypatch, available, expected):
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: available)
+    assert resolve_device("auto") == torch.device(expected)
