@@ -221,7 +221,8 @@ class PlainUpdate:
             self._step(self.optimizers[1], actor_loss)
             self._step(self.optimizers[2], -(self.log_alpha * (log_prob.detach() - ACT_DIM)).mean())
         else:
-            self._step(self.optimizers[1], -self._q(self.s, self._mlp(self.s, self.actor).tanh(), frozen)[0].mean())
+            first = [p[:1] for p in frozen]  # DDPG's one critic, TD3's critic 1
+            self._step(self.optimizers[1], -self._q(self.s, self._mlp(self.s, self.actor).tanh(), first)[0].mean())
         with torch.no_grad():
             torch._foreach_lerp_(self.target_critic, frozen, self.tau)
             if self.name != "sac":
