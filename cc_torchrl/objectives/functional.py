@@ -247,7 +247,8 @@ def tanh_normal_rsample(
     if half is not None:
         action = torch.addcmul(mid, half, action)
         const = const - half.log()
-    log_prob = (2 * (pre + torch.nn.functional.softplus(-2 * pre)) - scale.log() + const).sum(-1)
+    # 2 (u + softplus(-2u)) = 2 log(e^u + e^-u), in one stable operation
+    log_prob = torch.add(const, torch.logaddexp(pre, -pre), alpha=2).sub_(scale.log()).sum(-1)
     return action, log_prob
 
 

@@ -195,7 +195,10 @@ class SACLoss(ActorCriticLoss):
             x = cat_entries(tensordict, self.actor_network.in_keys)
             flat = x.dim() != 2
             out = mlp_forward(x.reshape(-1, x.shape[-1]) if flat else x, layers, stacked=False)
-            loc, scale = extractor(out)
+            loc, raw = out.chunk(2, -1)  # NormalParamExtractor's own steps, without its call
+            scale = extractor.scale_mapping(raw)
+            if self._clamp_scale:
+                scale = scale.clamp_min(extractor.scale_lb)
             if flat:
                 loc, scale = (t.reshape(*x.shape[:-1], t.shape[-1]) for t in (loc, scale))
             if self._tanh_normal:
@@ -217,6 +220,14 @@ class SACLoss(ActorCriticLoss):
         if self._gaussian_plan is not None:
             bounds = _tanh_normal_bounds(self._gaussian_plan[2], self.action_low.device)
         self._tanh_normal = bounds is not None
+        self._clamp_scale = True
+        if self._gaussian_plan is not None:
+            from tensordict.nn.utils import biased_softplus
+
+            extractor = self._gaussian_plan[1]
+            mapping = extractor.scale_mapping
+            # softplus(x + b) + m >= m: the extractor's clamp at scale_lb <= m changes nothing
+            self._clamp_scale = not (type(mapping) is biased_softplus and mapping.min_val >= extractor.scale_lb)
         mid, half = bounds if bounds is not None else (None, None)
         # not persistent: derived from the actor's own distribution arguments, moved by .to()
         self.register_buffer("_tanh_mid", mid, persistent=False)

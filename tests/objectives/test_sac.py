@@ -162,3 +162,21 @@ def test_renamed_keys_keep_the_fast_paths():
     assert loss._gaussian_plan is None  # built for "act" while the loss still reads "action"
     loss.set_keys(action=RENAMED_KEYS["action"], state_action_value=RENAMED_KEYS["state_action_value"])
     assert loss._gaussian_plan is not None and loss._critic_plan is not None
+
+
+def test_an_extractor_whose_clamp_matters_matches_torchrl():
+    """A NormalParamExtractor with another mapping and a high floor: its clamp is kept on the fast path."""
+    from tensordict.nn import NormalParamExtractor
+
+    torch.manual_seed(0)
+    actor = stochastic_actor()
+    actor.module[0].module[1] = NormalParamExtractor(scale_mapping="exp", scale_lb=1.2)
+    qs = critics(2)
+    ours = SACLoss(actor, qs, action_spec=SPEC, loss_function="l2", alpha_init=0.5)
+    theirs = TorchRLSACLoss(actor, qs, action_spec=SPEC, loss_function="l2", alpha_init=0.5, num_qvalue_nets=2)
+    assert ours._gaussian_plan is not None and ours._clamp_scale
+    td = make_batch()
+    out, ref = seeded(ours, td.clone()), seeded(theirs, td.clone())
+    for key in ("loss_actor", "loss_qvalue", "loss_alpha", "entropy"):
+        torch.testing.assert_close(out[key], ref[key], atol=1e-6, rtol=1e-6)
+    assert not SACLoss(stochastic_actor(), critics(2), action_spec=SPEC)._clamp_scale  # the default: a no-op
