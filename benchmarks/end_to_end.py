@@ -15,13 +15,13 @@ Needs ``pip install stable-baselines3`` (the ``bench`` extra). Run from the repo
 from __future__ import annotations
 
 import argparse
-import json
-import shlex
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+
+from benchmarks import _report
 
 SB3 = """
 import numpy as np, torch
@@ -61,7 +61,7 @@ def commands(algo: str, frames: int, warmup: int, run_dir: str) -> dict[str, lis
 
 def markdown(rows: list[dict], rounds: int) -> str:
     """The results as a Markdown table, headed by the command that produced them."""
-    command = shlex.join(["python", "-m", "benchmarks.end_to_end", *sys.argv[1:]])
+    command = _report.command("benchmarks.end_to_end")
     lines = [
         f"Command: `{command}` (HalfCheetah-v5, 256-256 networks, batch 256, one update per collected "
         "frame, CPU, evaluation/checkpoints/logging off; whole-process wall time, start-up included; "
@@ -103,12 +103,7 @@ def main() -> None:
         rows.append(row)
         print(f"{algo:<4} {args.frames} frames ({args.warmup} warm-up)  cc_torchrl {row['cc_torchrl frames/s']:.1f}/s  "
               f"stable-baselines3 {row['stable-baselines3 frames/s']:.1f}/s  ratio {row['ratio']:.2f}x", flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=2)
-    if args.markdown:
-        with open(args.markdown, "w") as f:
-            f.write(markdown(rows, args.rounds))
+    _report.write_results(args.json, rows, args.markdown, lambda: markdown(rows, args.rounds))
 
 
 if __name__ == "__main__":

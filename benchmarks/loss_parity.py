@@ -9,9 +9,6 @@ numbers, for the record. Run from the repository root:
 from __future__ import annotations
 
 import argparse
-import json
-import shlex
-import sys
 import warnings
 
 import torch
@@ -19,6 +16,7 @@ from torchrl.objectives import DDPGLoss as TorchRLDDPG
 from torchrl.objectives import SACLoss as TorchRLSAC
 from torchrl.objectives import TD3Loss as TorchRLTD3
 
+from benchmarks import _report
 from cc_torchrl.objectives import DDPGLoss, SACLoss, TD3Loss
 from tests.objectives import test_ddpg, test_sac, test_sd3, test_td3
 from tests.objectives.contract import perturb_targets, seeded
@@ -88,7 +86,7 @@ def against_torchrl(seeds: int) -> dict[str, dict[str, float]]:
 
 def markdown(results: dict, seeds: int) -> str:
     """The results as Markdown, headed by the command that produced them."""
-    command = shlex.join(["python", "-m", "benchmarks.loss_parity", *sys.argv[1:]])
+    command = _report.command("benchmarks.loss_parity")
     lines = [f"Command: `{command}` (float32; the largest absolute difference over {seeds} seeds).", ""]
     titles = {"reference": "Against an independent plain-tensor computation of each formula:",
               "torchrl": "Against TorchRL's own losses on the same networks (the same random draws):"}
@@ -113,12 +111,7 @@ def main() -> None:
         for name, worst in rows.items():
             cells = "  ".join(f"{k} {v:.1e}" for k, v in worst.items())
             print(f"  {name:<27} {cells}")
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(results, f, indent=2)
-    if args.markdown:
-        with open(args.markdown, "w") as f:
-            f.write(markdown(results, args.seeds))
+    _report.write_results(args.json, results, args.markdown, lambda: markdown(results, args.seeds))
 
 
 if __name__ == "__main__":

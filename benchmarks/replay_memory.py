@@ -11,12 +11,12 @@ flags). Run from the repository root::
 from __future__ import annotations
 
 import argparse
-import json
 import resource
 
 import torch
 from tensordict import TensorDict
 
+from benchmarks import _report
 from cc_torchrl.data import make_replay_buffer
 
 OBS_DIM, ACT_DIM = 17, 6
@@ -69,9 +69,7 @@ def main() -> None:
               f"priority trees ~{tree / 1e6:.0f} MB -> {row['ratio']:.2f}x raw "
               f"(peak RSS grew {row['peak_rss_growth_MB']:.0f} MB)")
         del buffer
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(rows, f, indent=2)
+    _report.write_results(args.json, rows)
 
 
 if __name__ == "__main__":

@@ -16,18 +16,16 @@ Run from the repository root::
     python -m benchmarks.update_throughput                 # all four, HalfCheetah sizes
     python -m benchmarks.update_throughput --losses sac --rounds 9 --json out.json
     python -m benchmarks.update_throughput --rounds 9 --markdown benchmarks/results/update_throughput.md
+    python -m benchmarks.update_throughput --plain --compile   # also hand-written plain PyTorch, compiled
 """
 
 from __future__ import annotations
 
 import argparse
 import copy
-import json
 import math
 import platform
-import shlex
 import statistics
-import sys
 import time
 import warnings
 
@@ -42,6 +40,7 @@ from torchrl.objectives import SoftUpdate
 from torchrl.objectives import TD3Loss as TorchRLTD3
 from torch.utils.flop_counter import FlopCounterMode
 
+from benchmarks import _report
 from cc_torchrl.modules import make_deterministic_actor, make_qvalue, make_tanh_normal_actor
 from cc_torchrl.objectives import DDPGLoss, SACLoss, SD3Loss, TD3Loss
 from cc_torchrl.trainers.builders import build_optimizers, build_target_updater
@@ -49,7 +48,7 @@ from cc_torchrl.trainers.update import UpdateStep
 
 # HalfCheetah-v5
 OBS_DIM, ACT_DIM = 17, 6
-#: The issue's targets, cc_torchrl against the baseline (eager).
+#: The speed targets: cc_torchrl against the baseline, eager.
 TARGETS = {"ddpg": 1.4, "td3": 1.6, "sac": 1.6, "sd3": 1.3}
 OPTIM = {"lr": 3e-4, "actor_lr": None, "critic_lr": None, "alpha_lr": None, "critic_weight_decay": 0.0}
 
@@ -308,7 +307,7 @@ def matmul_peak(size: int = 1024, seconds: float = 1.0) -> float:
 
 def markdown(rows: list[dict], peak: float, threads: int) -> str:
     """The results as a Markdown table, headed by the command that produced them."""
-    command = shlex.join(["python", "-m", "benchmarks.update_throughput", *sys.argv[1:]])
+    command = _report.command("benchmarks.update_throughput")
     extra = [k for k in ("cc_torchrl compiled", "plain PyTorch") if any(f"{k} updates/s" in row for row in rows)]
     head = ["loss", "baseline", "batch", "hidden", "GFLOP / update", "cc_torchrl updates/s", "baseline updates/s"]
     head += [f"{k} updates/s" for k in extra]
@@ -383,12 +382,9 @@ def main() -> None:
         print(f"{name:<5} {row['baseline']:<31} batch {row['batch']:<4} {row['gflop_per_update']:.2f} GFLOP  "
               + "  ".join(f"{k} {statistics.median(v):6.1f}/s" for k, v in rates.items())
               + f"  ratio {row['ratio']:.2f}x  peak {row['peak_fraction']:.0%}", flush=True)
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump({"peak_gflops": peak / 1e9, "threads": torch.get_num_threads(), "rows": rows}, f, indent=2)
-    if args.markdown:
-        with open(args.markdown, "w") as f:
-            f.write(markdown(rows, peak, torch.get_num_threads()))
+    threads = torch.get_num_threads()
+    _report.write_results(args.json, {"peak_gflops": peak / 1e9, "threads": threads, "rows": rows},
+                          args.markdown, lambda: markdown(rows, peak, threads))
 
 
 if __name__ == "__main__":

@@ -1,0 +1,24 @@
+"""What the benchmark scripts share: the command line that ran them, and writing their results."""
+
+from __future__ import annotations
+
+import json
+import shlex
+import sys
+from collections.abc import Callable
+
+
+def command(module: str) -> str:
+    """This process's command line, as ``python -m <module> <arguments>``."""
+    return shlex.join(["python", "-m", module, *sys.argv[1:]])
+
+
+def write_results(json_path: str | None, data, markdown_path: str | None = None,
+                  markdown: Callable[[], str] | None = None) -> None:
+    """``data`` as JSON to ``json_path`` and ``markdown()`` to ``markdown_path``, each where given."""
+    if json_path:
+        with open(json_path, "w") as f:
+            json.dump(data, f, indent=2)
+    if markdown_path:
+        with open(markdown_path, "w") as f:
+            f.write(markdown())
