@@ -21,9 +21,9 @@ like that option and is left out of the table and the legend.
 
 Per group the report gives the final and the best evaluation return (each run's own, from
 its ``summary.json``) as the mean over seeds with a 95% bootstrap confidence interval of that
-mean (:func:`scipy.stats.bootstrap`, percentile method, 9999 resamples, a fixed random seed so
+mean (``scipy.stats.bootstrap``, percentile method, 9999 resamples, a fixed random seed so
 that a report is reproducible), the interquartile mean of the final returns
-(:func:`scipy.stats.trim_mean` with 25% cut at each end) from 3 seeds on, the frames and the
+(``scipy.stats.trim_mean`` with 25% cut at each end) from 3 seeds on, the frames and the
 frames per second (mean over seeds). With one seed there is no interval, and the table says so
 ("—"); with two the interval only spans the two values, which understates the uncertainty.
 
@@ -85,10 +85,12 @@ class Run:
 
     @property
     def seed(self) -> int:
+        """The run's ``seed``."""
         return self.summary["seed"]
 
     @property
     def env(self) -> str:
+        """The run's environment id (``env.name``)."""
         return self.summary["env"]
 
 
@@ -106,6 +108,7 @@ class Group:
 
     @property
     def seeds(self) -> list[int]:
+        """The seeds of the group's runs, in their order."""
         return [run.seed for run in self.runs]
 
     def label(self) -> str:
@@ -384,6 +387,10 @@ def _text(value) -> str:
     return json.dumps(value)
 
 
+def _plural(n: int, word: str) -> str:
+    return f"{n} {word}{'' if n == 1 else 's'}"
+
+
 def _cell(text: str) -> str:
     return text.replace("|", "\\|")
 
@@ -432,9 +439,13 @@ def markdown_report(keys: Sequence[str], groups: Sequence[Group], plot: str | No
     """
     runs = [run for group in groups for run in group.runs]
     envs = sorted({run.env for run in runs})
-    lines = [f"# {len(runs)} runs in {len(groups)} group{'s' if len(groups) != 1 else ''}", "",
-             f"Environment{'s' if len(envs) > 1 else ''}: {', '.join(envs)}. "
-             f"Runs: {', '.join(_shown(run.path) for run in runs)}.", ""]
+    parents = {run.path.parent for run in runs}
+    if len(parents) == 1:  # a sweep's runs: their names in its directory
+        where = f"{', '.join(run.path.name for run in runs)} in {_shown(parents.pop())}"
+    else:
+        where = ", ".join(_shown(run.path) for run in runs)
+    lines = [f"# {_plural(len(runs), 'run')} in {_plural(len(groups), 'group')}",
+             "", f"Environment{'s' if len(envs) > 1 else ''}: {', '.join(envs)}. Runs: {where}.", ""]
     if keys:
         lines += [f"Groups differ in {', '.join(f'`{k}`' for k in keys)} (keys that follow from a differing "
                   "`<group>.name` are not shown); runs of a group differ only in their seed.", ""]
@@ -462,9 +473,8 @@ def plot_groups(groups: Sequence[Group], path: str | Path) -> None:
     for group, colour in zip(groups, colours, strict=True):
         points = _group_curve(group)
         frames = [p[0] for p in points]
-        n = len(group.runs)
         ax.plot(frames, [p[1] for p in points], marker="o", markersize=3, color=colour,
-                label=f"{group.label()} ({n} seed{'s' if n != 1 else ''})")
+                label=f"{group.label()} ({_plural(len(group.runs), 'seed')})")
         shaded = [p for p in points if p[2] is not None]
         if shaded:
             ax.fill_between([p[0] for p in shaded], [p[2] for p in shaded], [p[3] for p in shaded], color=colour,

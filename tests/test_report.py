@@ -40,9 +40,11 @@ def fake_run(path, seed, *, env="Pendulum-v1", loss="td3", final=-200.0, best=No
         section, name = key.split(".")
         cfg[section][name] = value
     (path / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    if best is None:
+        best = max((r for _, r in curve), default=final)
     summary = {"frames": frames, "wall_time_s": frames / fps, "fps": fps, "eval_return_mean": final,
-               "eval_return_std": 0.0, "best_eval_return": max((r for _, r in curve), default=final) if best is None else best,
-               "resumed_from_frames": 0, "seed": seed, "loss": loss, "env": env}
+               "eval_return_std": 0.0, "best_eval_return": best, "resumed_from_frames": 0, "seed": seed,
+               "loss": loss, "env": env}
     (path / "summary.json").write_text(json.dumps(summary))
     if curve:
         csv = path / "logs" / "scalars" / "eval" / "return_mean.csv"
@@ -178,7 +180,8 @@ def test_one_seed_has_no_interval(tmp_path, capsys, monkeypatch):
     status, out, err = report(capsys, run)
     assert status == 0, err
     (row,) = table_rows(out)
-    assert (row["final return"], row["final 95% CI"], row["best 95% CI"], row["final IQM"]) == ("-123.5", "—", "—", "—")
+    shown = (row["final return"], row["final 95% CI"], row["best 95% CI"], row["final IQM"])
+    assert shown == ("-123.5", "—", "—", "—")
     assert (tmp_path / "report.md").exists() and (tmp_path / "report.png").exists(), "a run given: outputs in cwd"
 
 
