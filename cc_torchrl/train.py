@@ -8,10 +8,14 @@ Examples::
     cc-train resume=true hydra.run.dir=outputs/<date>/<time>   # continue a stopped run
 
 Exit status: 0 when the run completes, or when SIGTERM stopped it after a final checkpoint;
-2 for a user error (a config value, the environment, ``resume=true`` with nothing to resume),
-reported as one line without a traceback (``HYDRA_FULL_ERROR=1`` shows it) and before anything
-is written; 3 when a NaN or Inf loss or gradient stopped the run; 130 after SIGINT (Ctrl-C),
-which also writes a final checkpoint first.
+2 for a user error (a config value, the environment, an output directory that cannot be
+written, ``resume=true`` with nothing intact to resume), reported as one line without a
+traceback (``HYDRA_FULL_ERROR=1`` shows it) and before anything is written; 3 when a NaN or Inf
+loss or gradient, or a NaN or Inf observation or reward from the environment, stopped the run
+(the last checkpoint holds no trace of it); 4 when the environment raised or a collector worker
+died mid-run (a checkpoint of the progress so far is written first); 5 when the run directory
+could not be written mid-run (a full disk: everything written before is kept); 130 after
+SIGINT (Ctrl-C), which also writes a final checkpoint first.
 """
 
 from __future__ import annotations
@@ -19,10 +23,13 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import tempfile
+from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
-from omegaconf import DictConfig
+from hydra.experimental.callback import Callback
+from omegaconf import DictConfig, OmegaConf
 
 from cc_torchrl.configs import register_configs
 from cc_torchrl.configs.schema import ConfigError
@@ -32,7 +39,7 @@ log = logging.getLogger("cc_torchrl")
 register_configs()
 
 #: exit status per outcome (see the module docstring)
-EXIT_USER_ERROR, EXIT_NON_FINITE, EXIT_SIGINT = 2, 3, 130
+EXIT_USER_ERROR, EXIT_NON_FINITE, EXIT_ENV_CRASH, EXIT_OUTPUT, EXIT_SIGINT = 2, 3, 4, 5, 130
 
 
 def _report(message: str) -> None:
@@ -45,6 +52,29 @@ def _report(message: str) -> None:
             handler.handle(record)
 
 
+class OutputDirCheck(Callback):
+    """Before Hydra writes anything: the run (or sweep) directory must be one cc-train can create and write
+    to; otherwise one line and exit 2 (Hydra's own error would be a traceback)."""
+
+    def _check(self, config: DictConfig, key: str) -> None:
+        path = Path(str(OmegaConf.select(config, key)))
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryFile(dir=path):
+                pass
+        except OSError as err:
+            reason = err.strerror or " ".join(str(err).split())
+            _report(f"error: {key}={str(path)!r} is not writable ({type(err).__name__}: {reason}); expected a "
+                    "directory cc-train can create and write to.")
+            sys.exit(EXIT_USER_ERROR)
+
+    def on_run_start(self, config: DictConfig, **kwargs) -> None:
+        self._check(config, "hydra.run.dir")
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        self._check(config, "hydra.sweep.dir")
+
+
 @hydra.main(version_base="1.3", config_path="pkg://cc_torchrl.conf", config_name="config")
 def main(cfg: DictConfig) -> float:
     """Train one configuration; returns the final evaluation return (for sweepers)."""
@@ -52,7 +82,12 @@ def main(cfg: DictConfig) -> float:
 
     from cc_torchrl.envs import EnvError
     from cc_torchrl.trainers.loop import TrainingInterrupted, train
+    from cc_torchrl.trainers.faults import EnvCrashError, NonFiniteDataError, OutputError, WorkerDiedError
     from cc_torchrl.trainers.update import NonFiniteError
+
+    codes = {ConfigError: EXIT_USER_ERROR, EnvError: EXIT_USER_ERROR, NonFiniteError: EXIT_NON_FINITE,
+             NonFiniteDataError: EXIT_NON_FINITE, EnvCrashError: EXIT_ENV_CRASH, WorkerDiedError: EXIT_ENV_CRASH,
+             OutputError: EXIT_OUTPUT}
 
     run_dir = HydraConfig.get().runtime.output_dir
     try:
@@ -64,11 +99,11 @@ def main(cfg: DictConfig) -> float:
         _report("interrupted (Ctrl-C twice, or before training started); run again with resume=true to continue "
                 "from the newest checkpoint, if any.")
         sys.exit(EXIT_SIGINT)
-    except (ConfigError, EnvError, NonFiniteError) as err:
+    except tuple(codes) as err:
         if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
         _report(f"error: {err}")
-        sys.exit(EXIT_NON_FINITE if isinstance(err, NonFiniteError) else EXIT_USER_ERROR)
+        sys.exit(next(code for kind, code in codes.items() if isinstance(err, kind)))
     log.info(
         "done: %d frames in %.0f s, evaluation return %.1f; results in %s",
         summary["frames"],

@@ -16,3 +16,7 @@ defaults:
 hydra:
   job:
     chdir: false
+  callbacks:
+    # refuses an output directory that cannot be written, in one line, before Hydra writes to it
+    output_dir_check:
+      _target_: cc_torchrl.train.OutputDirCheck

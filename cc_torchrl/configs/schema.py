@@ -187,6 +187,9 @@ POSITIVE = Range(0, low_open=True)
 NON_NEGATIVE = Range(0)
 COUNT = Range(1, integer=True)  # an integer >= 1
 FRACTION = Range(0, 1)  # [0, 1]
+#: the largest seed: the evaluation environment's (seed + 10,000) and the collector's (seed + frames)
+#: must stay within what every generator takes (numpy's legacy seeds are below 2**32)
+MAX_SEED = 2**31 - 1
 ENTROPY = Check(lambda v: v == "auto" or (_is_number(v) and math.isfinite(v)), "'auto' or a finite number")
 
 
@@ -255,7 +258,8 @@ class EnvConfig:
     name: str = ranged("Pendulum-v1", Check(lambda v: isinstance(v, str) and v.strip() != "", "a gymnasium id"))
     default_frames: int = ranged(10_000, COUNT)  #: the budget used when collector.total_frames is null
     normalize_observations: bool = False  #: ObservationNorm with statistics from random steps
-    normalization_frames: int = ranged(1_000, COUNT)  #: random steps used to estimate those statistics
+    #: random steps used to estimate those statistics (two at least: a standard deviation needs two)
+    normalization_frames: int = ranged(1_000, Range(2, integer=True))
     reward_scale: float = ranged(1.0, POSITIVE)  #: RewardScaling factor applied to every reward
     max_episode_steps: Optional[int] = ranged(None, Range(1, integer=True, optional=True))  #: null: the env's own
 
@@ -329,9 +333,11 @@ class EvalConfig:
 
 @dataclass
 class CheckpointConfig:
-    #: frames between checkpoints (>= collector.frames_per_batch); 0 turns periodic checkpoints off
+    #: frames between checkpoints (>= collector.frames_per_batch); 0 turns periodic checkpoints off (the
+    #: final one stays, see ``final``)
     every: int = ranged(5_000, Range(0, integer=True))
     keep: int = ranged(2, COUNT)  #: checkpoints kept on disk
+    final: bool = True  #: write a checkpoint when the run ends (so that it can be extended); false: none
 
 
 @dataclass
@@ -365,7 +371,8 @@ class TrainConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
     checkpoint: CheckpointConfig = field(default_factory=CheckpointConfig)
     health: HealthConfig = field(default_factory=HealthConfig)
-    seed: int = ranged(0, Range(0, integer=True))  #: seeds torch, the environments and the collector
+    #: seeds torch, the environments, the collector and the prioritized sampler
+    seed: int = ranged(0, Range(0, MAX_SEED, integer=True))
     #: auto | cpu | cuda | cuda:N (must exist on this machine)
     device: str = ranged("auto", Check(lambda v: _device_problem(v) is None, "auto, cpu or an existing device"))
     compile: bool = False  #: torch.compile the update step's losses (equal to eager; slower than eager on CPU for now)
@@ -494,6 +501,11 @@ def _consistency(cfg: DictConfig) -> str | None:
         (
             fpb > total,
             f"collector.frames_per_batch={fpb} is larger than {total_key}={total}; expected at most {total}",
+        ),
+        (
+            total % fpb != 0,
+            f"{total_key}={total} is not a whole number of batches of collector.frames_per_batch={fpb}; expected a "
+            f"multiple of {fpb} (such as {max(total // fpb, 1) * fpb} or {(total // fpb + 1) * fpb})",
         ),
         (
             c.init_random_frames >= total,

@@ -32,6 +32,7 @@ def make_replay_buffer(
     device: str | torch.device = "cpu",
     scratch_dir: str | Path | None = None,
     priority_key: str = "td_error",
+    seed: int | None = None,
 ) -> TensorDictReplayBuffer:
     """A TorchRL replay buffer.
 
@@ -51,6 +52,9 @@ def make_replay_buffer(
         device: storage device.
         scratch_dir: where a memory-mapped storage keeps its files.
         priority_key: the key the losses write their TD error under.
+        seed: seeds the prioritized sampler's own :class:`torch.Generator` (TorchRL's CPU
+            sampler otherwise draws from numpy's global generator, which nothing seeds); the
+            uniform sampler draws from torch's global generator, seeded with the run.
 
     Examples:
         >>> import torch
@@ -60,6 +64,12 @@ def make_replay_buffer(
         tensor([0, 1, 2, 3, 4, 5, 6, 7, 8, 9])
         >>> sorted(rb.sample().keys())
         ['index', 'priority_weight', 'x']
+        >>> def draws(seed):
+        ...     rb = make_replay_buffer("prioritized", size=100, batch_size=4, seed=seed)
+        ...     _ = rb.extend(TensorDict({"x": torch.arange(10.0)}, [10]))
+        ...     return rb.sample()["x"].tolist()
+        >>> draws(0) == draws(0)
+        True
     """
     if kind not in REPLAY_KINDS:
         raise ValueError(f"replay.name={kind!r} is not supported; expected one of {list(REPLAY_KINDS)}.")
@@ -71,8 +81,10 @@ def make_replay_buffer(
         store = LazyMemmapStorage(size, device=device, scratch_dir=scratch_dir)
     if kind == "uniform":
         return TensorDictReplayBuffer(storage=store, batch_size=batch_size)
+    generator = None if seed is None else torch.Generator().manual_seed(seed)
     return TensorDictPrioritizedReplayBuffer(
-        alpha=alpha, beta=beta, eps=eps, storage=store, batch_size=batch_size, priority_key=priority_key
+        alpha=alpha, beta=beta, eps=eps, storage=store, batch_size=batch_size, priority_key=priority_key,
+        generator=generator,
     )
 
 

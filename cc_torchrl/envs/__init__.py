@@ -46,11 +46,22 @@ def env_spec(name: str) -> gym.envs.registration.EnvSpec:
         cc_torchrl.envs.EnvError: env.name='Pendulum-v0' is not a registered gymnasium environment (...); expected ...
     """
     module, _, env_id = name.rpartition(":")
-    try:
-        if module:
+    if module:
+        try:
             importlib.import_module(module)
+        except ImportError as err:
+            raise EnvError(
+                f"env.name={name!r} is not a registered gymnasium environment ({_one_line(err)}); expected a "
+                "gymnasium id such as 'Pendulum-v1' or 'my_package.envs:MyEnv-v0'."
+            ) from None
+        except Exception as err:  # noqa: BLE001 - a relative name, or a module that raises on import
+            raise EnvError(
+                f"env.name={name!r} names module {module!r}, whose import failed ({type(err).__name__}: "
+                f"{_one_line(err)[:200]}); expected an importable module path such as 'my_package.envs'."
+            ) from None
+    try:
         return gym.spec(env_id)
-    except (gym.error.Error, ImportError) as err:
+    except gym.error.Error as err:
         raise EnvError(
             f"env.name={name!r} is not a registered gymnasium environment ({_one_line(err)}); expected a "
             "gymnasium id such as 'Pendulum-v1' or 'my_package.envs:MyEnv-v0'."
@@ -70,10 +81,16 @@ def _check_spaces(name: str, action_space: gym.Space, observation_space: gym.Spa
             f"env.name={name!r} has action space {_one_line(action_space)}; expected a bounded continuous "
             "gymnasium Box (float, finite low < high in every dimension)."
         )
-    if not isinstance(observation_space, box) or len(observation_space.shape) != 1:
+    if len(action_space.shape) != 1:
         raise EnvError(
-            f"env.name={name!r} has observation space {_one_line(observation_space)}; expected a flat gymnasium "
-            "Box (one vector per step)."
+            f"env.name={name!r} has action space {_one_line(action_space)}; expected a flat (one-dimensional) "
+            "bounded continuous gymnasium Box."
+        )
+    if (not isinstance(observation_space, box) or len(observation_space.shape) != 1
+            or not np.issubdtype(observation_space.dtype, np.floating)):
+        raise EnvError(
+            f"env.name={name!r} has observation space {_one_line(observation_space)}; expected a flat float gymnasium "
+            "Box (one float vector per step)."
         )
 
 

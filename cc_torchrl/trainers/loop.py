@@ -42,8 +42,11 @@ from cc_torchrl.data import anneal_priority_beta, make_replay_buffer
 from cc_torchrl.envs import check_env, env_spec, make_env, observation_stats
 from cc_torchrl.objectives import SACLoss
 from cc_torchrl.trainers.builders import build_loss, build_optimizers, build_policy, build_target_updater
-from cc_torchrl.trainers.checkpoint import latest_checkpoint, load_checkpoint, read_state, save_checkpoint
+from cc_torchrl.trainers.checkpoint import (CHECKPOINT_DIR, CheckpointDamaged, intact_checkpoint, load_checkpoint,
+                                            read_state, save_checkpoint)
 from cc_torchrl.trainers.evaluation import evaluate, mean_std
+from cc_torchrl.trainers.faults import (EnvCrashError, NonFiniteDataError, OutputError, WorkerDiedError, WorkerWatch,
+                                        env_call, find_non_finite)
 from cc_torchrl.trainers.health import HealthMonitor
 from cc_torchrl.trainers.update import NonFiniteError, UpdateStep
 
@@ -110,11 +113,21 @@ def _check_resume(saved: dict, cfg: DictConfig, path: Path) -> None:
                 )
 
 
+def _row_step(line: str) -> int | None:
+    """The step of a CSV row, or ``None`` for a row cut short (by a full disk, or a kill mid-write)."""
+    try:
+        return int(float(line.split(",", 1)[0]))
+    except ValueError:
+        return None
+
+
 def _trim_csv_logs(log_dir: Path, frames: int) -> None:
-    """Drop the CSV rows logged after ``frames`` (by a run killed after its last checkpoint)."""
+    """Drop the CSV rows logged after ``frames`` (by a run killed after its last checkpoint), and any
+    row cut short."""
     for path in log_dir.rglob("*.csv"):
         lines = path.read_text().splitlines(keepends=True)
-        kept = [line for line in lines if not line.strip() or int(float(line.split(",", 1)[0])) <= frames]
+        kept = [line for line in lines if line.endswith("\n") and _row_step(line) is not None
+                and _row_step(line) <= frames]
         if len(kept) != len(lines):
             tmp = path.with_suffix(".csv.tmp")
             tmp.write_text("".join(kept))
@@ -268,6 +281,60 @@ def _health_monitor(cfg: DictConfig, loss, env) -> HealthMonitor:
     )
 
 
+def _resume_point(cfg: DictConfig, run_dir: Path) -> tuple[Path, dict]:
+    """The newest intact checkpoint and its state; the damaged newer ones are named in a warning."""
+    path, skipped = intact_checkpoint(run_dir)
+    for bad, reason in skipped:
+        older = f"falling back to the older {path}" if path is not None else "no older checkpoint is intact"
+        log.warning("checkpoint %s is damaged (%s): %s", bad, reason, older)
+    if path is None:
+        where = run_dir / CHECKPOINT_DIR
+        if skipped:
+            bad, reason = skipped[0]
+            raise ConfigError(
+                f"resume=true but no checkpoint in {where} is intact (the newest, {bad.name}: {reason}); expected a "
+                "checkpoint that matches its manifest (or resume=false to start over)."
+            )
+        raise ConfigError(
+            f"resume=true but {where} holds no checkpoint to resume from; expected the hydra.run.dir of a run that "
+            "wrote one (or resume=false)."
+        )
+    try:
+        state = read_state(path)
+    except CheckpointDamaged as err:
+        raise ConfigError(f"resume=true but {path} cannot be read ({err}); expected a checkpoint cc-train "
+                          "wrote (or resume=false to start over).") from None
+    return path, state
+
+
+def _check_frames_left(cfg: DictConfig, total: int, frames: int) -> None:
+    """A resumed run must reach ``total`` in whole batches (the batch size may change on resume)."""
+    fpb = cfg.collector.frames_per_batch
+    if total > frames and (total - frames) % fpb:
+        key = "collector.total_frames" if cfg.collector.total_frames is not None else "env.default_frames"
+        raise ConfigError(
+            f"{key}={total} leaves {total - frames} frames after the checkpoint's {frames}, which "
+            f"collector.frames_per_batch={fpb} does not divide; expected a budget of {frames} plus a multiple of {fpb}."
+        )
+
+
+@contextlib.contextmanager
+def _writing(what: str, last_ckpt: dict):
+    """Turn an ``OSError`` while writing ``what`` into an :class:`OutputError` (one line)."""
+    try:
+        yield
+    except OutputError:
+        raise
+    except OSError as err:
+        raise OutputError(what, err, last_ckpt["path"]) from err
+
+
+def _segment_summary(segments: list[dict]) -> dict:
+    wall = sum(s["wall_time_s"] for s in segments)
+    frames = sum(s["to_frames"] - s["from_frames"] for s in segments)
+    return {"wall_time_s": round(wall, 3), "fps": round(frames / wall, 2) if wall > 0 else None}
+
+
 def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     """Train as ``cfg`` says, writing logs, checkpoints, the curve and ``summary.json`` to ``run_dir``.
 
@@ -276,10 +343,14 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
 
     Raises:
         ConfigError: a config value out of its range, keys that disagree, a missing device, or
-            ``resume=true`` without a compatible checkpoint; raised before anything is written.
-        EnvError: an unknown environment or one whose action space is not a bounded Box.
+            ``resume=true`` without an intact, compatible checkpoint; raised before anything is written.
+        EnvError: an unknown environment or one whose spaces the pipeline cannot train on.
         NonFiniteError: a NaN or Inf loss or gradient; no update was applied from it, and no
             checkpoint or summary is written after it.
+        NonFiniteDataError: a NaN or Inf observation or reward, caught before it was stored.
+        EnvCrashError: the environment raised; a checkpoint of the progress before it was written.
+        WorkerDiedError: a collector worker ended; a checkpoint of the progress was written.
+        OutputError: the run directory could not be written (full, read-only, removed).
         TrainingInterrupted: SIGTERM or SIGINT; a final checkpoint was written, no summary.
     """
     from torchrl.collectors import Collector, MultiSyncCollector
@@ -292,14 +363,9 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     total = total_frames_of(cfg)
     resume_from, state = None, None
     if cfg.resume:
-        resume_from = latest_checkpoint(run_dir)
-        if resume_from is None:
-            raise ConfigError(
-                f"resume=true but {run_dir / 'checkpoints'} holds no checkpoint to resume from; expected the "
-                "hydra.run.dir of a run that wrote one (or resume=false)."
-            )
-        state = read_state(resume_from)
+        resume_from, state = _resume_point(cfg, run_dir)
         _check_resume(state.get("config", {}), cfg, resume_from)
+        _check_frames_left(cfg, total, state["frames"])
 
     torch.manual_seed(cfg.seed)
     env_kwargs = dict(
@@ -337,6 +403,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
             eps=cfg.replay.eps,
             device=device,
             scratch_dir=run_dir / "replay_memmap",
+            seed=cfg.seed,
         )
         monitor = _health_monitor(cfg, loss, env)
     except ValueError as err:
@@ -344,38 +411,53 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
 
     # store what the loss reads (and the flags), not the policy's intermediate outputs
     stored_keys = {*loss.in_keys, ("next", "done"), ("next", "truncated")}
-    frames, curve, resumed_from, credit = 0, [], 0, 0.0
+    frames, curve, resumed_from, credit, segments = 0, [], 0, 0.0, []
     if state is not None:
-        load_checkpoint(resume_from, buffer)
+        try:
+            load_checkpoint(resume_from, buffer)
+        except (CheckpointDamaged, OSError, ValueError, KeyError, RuntimeError) as err:
+            raise ConfigError(f"resume=true but the replay buffer of {resume_from} cannot be loaded "
+                              f"({type(err).__name__}: {' '.join(str(err).split())[:200]}); expected a checkpoint "
+                              "cc-train wrote with the same replay settings (or resume=false).") from None
         loss.load_state_dict(state["loss"])
         update.load_state_dict(state["update"])
         torch.set_rng_state(state["rng"])
         frames = resumed_from = state["frames"]
         curve = [tuple(point) for point in state["curve"]]
         credit = state.get("credit", 0.0)
+        segments = [dict(s) for s in state.get("segments", [])]
         if "health" in state:
             monitor.load_state_dict(state["health"])
         if cfg.logger.name == "csv":
             _trim_csv_logs(run_dir / "logs", frames)
         log.info("resuming from %s (%d frames)", resume_from, frames)
 
-    logger = _make_logger(cfg, run_dir)
+    last_ckpt = {"path": str(resume_from) if resume_from is not None else None, "frames": frames}
+    with _writing(f"the logs under {run_dir}", last_ckpt):
+        logger = _make_logger(cfg, run_dir)
     max_steps = cfg.env.max_episode_steps or env_spec(cfg.env.name).max_episode_steps or 1000
     fpb = cfg.collector.frames_per_batch
     remaining = max(total - frames, 0)
     collector_kwargs = dict(
         frames_per_batch=fpb,
-        total_frames=math.ceil(remaining / fpb) * fpb if remaining else fpb,
+        total_frames=remaining if remaining else fpb,
         init_random_frames=max(cfg.collector.init_random_frames - frames, 0),
         device=device,
     )
-    if cfg.collector.name == "multi_sync":
-        factory = functools.partial(make_env, cfg.env.name, seed=cfg.seed, observation_stats=stats, **env_kwargs)
-        with _workers_ignore_stop_signals():
-            collector = MultiSyncCollector([factory] * cfg.collector.num_workers, policy, **collector_kwargs)
-    else:
-        collector = Collector(env, policy, **collector_kwargs)
-    collector.set_seed(cfg.seed + frames)
+    multi = cfg.collector.name == "multi_sync"
+    try:
+        if multi:
+            factory = functools.partial(make_env, cfg.env.name, seed=cfg.seed, observation_stats=stats, **env_kwargs)
+            with _workers_ignore_stop_signals():
+                collector = MultiSyncCollector([factory] * cfg.collector.num_workers, policy, **collector_kwargs)
+        else:
+            collector = Collector(env, policy, **collector_kwargs)
+        collector.set_seed(cfg.seed + frames)
+    except Exception as err:  # noqa: BLE001 - the environment's first reset runs here
+        call = env_call(err)
+        if call is None:
+            raise
+        raise EnvCrashError(cfg.env.name, call, err, frames, last_ckpt["path"], False) from err
 
     start = time.perf_counter()
     progress = _Progress(total, frames)
@@ -384,74 +466,123 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     next_ckpt = (frames // every_ckpt + 1) * every_ckpt if every_ckpt > 0 else math.inf
     next_log = frames + cfg.logger.every
     window = []
-    last_ckpt = {"path": str(resume_from) if resume_from is not None else None, "frames": frames}
 
-    def checkpoint() -> None:
-        path = save_checkpoint(
-            run_dir,
-            frames,
-            {
-                "frames": frames,
-                "loss": loss.state_dict(),
-                "update": update.state_dict(),
-                "rng": torch.get_rng_state(),
-                "curve": curve,
-                "credit": credit,
-                "health": monitor.state_dict(),
-                "observation_stats": stats,
-                "config": OmegaConf.to_container(cfg, resolve=True),
-            },
-            buffer,
-            keep=cfg.checkpoint.keep,
-        )
+    def this_segment() -> dict:
+        wall = time.perf_counter() - start
+        return {"from_frames": resumed_from, "to_frames": frames, "wall_time_s": round(wall, 3),
+                "fps": round((frames - resumed_from) / wall, 2) if wall > 0 else None}
+
+    def checkpoint() -> str:
+        with _writing("a checkpoint", last_ckpt):
+            path = save_checkpoint(
+                run_dir,
+                frames,
+                {
+                    "frames": frames,
+                    "loss": loss.state_dict(),
+                    "update": update.state_dict(),
+                    "rng": torch.get_rng_state(),
+                    "curve": curve,
+                    "credit": credit,
+                    "health": monitor.state_dict(),
+                    "observation_stats": stats,
+                    "segments": [*segments, this_segment()],
+                    "config": OmegaConf.to_container(cfg, resolve=True),
+                },
+                buffer,
+                keep=cfg.checkpoint.keep,
+            )
         last_ckpt.update(path=str(path), frames=frames)
+        return str(path)
+
+    def emergency_checkpoint() -> tuple[str | None, bool]:
+        """A checkpoint of the progress since the last one, if there is any; ``(path, written now)``."""
+        if frames == last_ckpt["frames"] and (last_ckpt["path"] is not None or frames == 0):
+            return last_ckpt["path"], False
+        return checkpoint(), True
 
     def run_eval() -> None:
         returns = evaluate(eval_env, policy, cfg.eval.episodes, max_steps=max_steps)
         mean, std = mean_std(returns)
         curve.append((frames, mean, std))
         if logger is not None:
-            logger.log_scalar("eval/return_mean", mean, step=frames)
-            logger.log_scalar("eval/return_std", std, step=frames)
+            with _writing("the logs", last_ckpt):
+                logger.log_scalar("eval/return_mean", mean, step=frames)
+                logger.log_scalar("eval/return_std", std, step=frames)
 
     def log_window() -> None:
         flags = monitor.check(window, frames) if cfg.health.enabled else {}
         if logger is not None:
-            for key in window[-1].keys():
-                values = [w[key] for w in window if key in w.keys()]
-                logger.log_scalar(f"train/{key}", float(torch.stack(values).mean()), step=frames)
-            for key, value in flags.items():
-                logger.log_scalar(key, value, step=frames)
-            logger.log_scalar("train/fps", (frames - resumed_from) / (time.perf_counter() - start), step=frames)
+            with _writing("the logs", last_ckpt):
+                for key in window[-1].keys():
+                    values = [w[key] for w in window if key in w.keys()]
+                    logger.log_scalar(f"train/{key}", float(torch.stack(values).mean()), step=frames)
+                for key, value in flags.items():
+                    logger.log_scalar(key, value, step=frames)
+                logger.log_scalar("train/fps", (frames - resumed_from) / (time.perf_counter() - start), step=frames)
 
-    with _StopSignals() as stop:
+    watch = WorkerWatch(getattr(collector, "procs", ()) if multi else ())
+    batches = iter(collector)
+    dead_workers = False
+    with _StopSignals() as stop, (watch if multi else contextlib.nullcontext()):
         try:
-            for batch in collector:
-                if frames >= total:
+            while frames < total:
+                try:
+                    with watch.blocking():
+                        batch = next(batches)
+                except StopIteration:
                     break
+                except WorkerWatch.WorkerDied:
+                    raise
+                except Exception as err:  # noqa: BLE001 - the environment's own exceptions surface here
+                    call = env_call(err)
+                    if call is None and not multi:
+                        raise
+                    if multi:
+                        watch.check()  # a worker that died with it is reported as such
+                    path, now = emergency_checkpoint()
+                    raise EnvCrashError(cfg.env.name, call or "a collector worker", err, frames, path, now) from err
                 n = batch.numel()
                 flat = batch.reshape(-1)
+                stored = flat.select(*stored_keys, strict=False)
+                bad = find_non_finite(stored)
+                if bad is not None:
+                    key, row, value = bad
+                    raise NonFiniteDataError(cfg.env.name, key, value, frames + row + 1, last_ckpt["path"])
                 monitor.observe_rewards(flat["next", "reward"])
-                buffer.extend(flat.select(*stored_keys, strict=False))
+                buffer.extend(stored)
                 frames += n
                 if frames > cfg.collector.init_random_frames and len(buffer) >= cfg.optim.batch_size:
                     anneal_priority_beta(buffer, cfg.replay.beta, cfg.replay.beta_end, frames / total)
                     credit += n * cfg.optim.utd_ratio
                     try:
-                        for _ in range(int(credit)):
+                        while credit >= 1 and stop.signum is None:
+                            watch.check()
                             window.append(update(buffer))
+                            credit -= 1
                     except NonFiniteError as err:
                         err.frame, err.checkpoint = frames, last_ckpt["path"]
                         raise
-                    credit -= int(credit)
-                    if cfg.collector.name == "multi_sync":
-                        collector.update_policy_weights_()
+                    if multi and stop.signum is None:
+                        with watch.blocking():
+                            collector.update_policy_weights_()
                 if frames >= next_log and window:
                     log_window()
                     window.clear()
                     next_log = frames + cfg.logger.every
+                if stop.signum is not None:
+                    break
                 if frames >= next_eval:
-                    run_eval()
+                    try:
+                        run_eval()
+                    except OutputError:
+                        raise
+                    except Exception as err:  # noqa: BLE001
+                        call = env_call(err)
+                        if call is None:
+                            raise
+                        path, now = emergency_checkpoint()
+                        raise EnvCrashError(cfg.env.name, f"{call} (evaluation)", err, frames, path, now) from err
                     next_eval = (frames // every_eval + 1) * every_eval
                 if frames >= next_ckpt:
                     checkpoint()
@@ -459,38 +590,53 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
                 progress.update(frames, n, curve[-1][1] if curve else None)
                 if stop.signum is not None:
                     break
+        except WorkerWatch.WorkerDied as died:
+            dead_workers = True
+            path, now = emergency_checkpoint()
+            raise WorkerDiedError(died.worker + 1, cfg.collector.num_workers, died.pid, died.exitcode, frames,
+                                  path, now) from None
         finally:
-            collector.shutdown()
             progress.close()
+            if dead_workers or watch.dead is not None:
+                for proc in getattr(collector, "procs", ()):
+                    if proc.is_alive():
+                        proc.kill()
+            else:
+                collector.shutdown()
         if stop.signum is not None:
             log.warning("received %s at frame %d: writing a final checkpoint", signal.Signals(stop.signum).name, frames)
             if last_ckpt["frames"] != frames or last_ckpt["path"] is None:
                 checkpoint()
             raise TrainingInterrupted(stop.signum, frames, last_ckpt["path"])
 
-        wall = time.perf_counter() - start
+        segment = this_segment()
         if cfg.eval.episodes > 0 and (not curve or curve[-1][0] != frames):
             run_eval()
-        if every_ckpt > 0:
+        if cfg.checkpoint.final or every_ckpt > 0:
             checkpoint()
         final_returns = curve[-1] if curve else (frames, math.nan, math.nan)
+        if frames > resumed_from or not segments:
+            segments.append(segment)
         summary = {
             "frames": frames,
-            "wall_time_s": round(wall, 3),
-            "fps": round((frames - resumed_from) / wall, 2) if wall > 0 else None,
+            **_segment_summary(segments),
             "eval_return_mean": final_returns[1],
             "eval_return_std": final_returns[2],
             "best_eval_return": max((c[1] for c in curve), default=math.nan),
             "resumed_from_frames": resumed_from,
+            # every segment of the run: a resumed run adds one per resume
+            "segments": segments,
             "seed": cfg.seed,
             # every seed the run derives from ``seed`` (the collector's is offset by the frames
             # it starts from, so a resumed run does not replay the first segment's episodes)
             "seeds": {"torch": cfg.seed, "env": cfg.seed, "eval_env": cfg.seed + 10_000,
-                      "collector": cfg.seed + resumed_from},
+                      "collector": cfg.seed + resumed_from, "replay": cfg.seed},
             "health_warnings": dict(monitor.counts),
             "loss": cfg.loss.name,
             "env": cfg.env.name,
         }
-        _plot_curve(run_dir / "learning_curve.png", curve, f"{cfg.loss.name} on {cfg.env.name}")
-        _write_json(run_dir / "summary.json", summary)
+        with _writing("the learning curve", last_ckpt):
+            _plot_curve(run_dir / "learning_curve.png", curve, f"{cfg.loss.name} on {cfg.env.name}")
+        with _writing("summary.json", last_ckpt):
+            _write_json(run_dir / "summary.json", summary)
     return summary

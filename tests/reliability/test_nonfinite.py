@@ -1,7 +1,8 @@
-"""A NaN or Inf in any loss or gradient stops the run, names the term and the frame, applies no update."""
+"""A NaN or Inf in any loss or gradient stops the run, names the term and the frame, applies no update; a NaN or
+Inf observation or reward is caught when collected, before it reaches the buffer or a checkpoint."""
 
+import json
 import math
-import re
 
 import pytest
 import torch
@@ -11,11 +12,11 @@ from cc_torchrl.data import make_replay_buffer
 from cc_torchrl.objectives import DDPGLoss, PairSoftUpdate, SACLoss, SD3Loss, TD3Loss
 from cc_torchrl.trainers import UpdateStep
 from cc_torchrl.trainers.builders import build_optimizers
-from cc_torchrl.trainers.checkpoint import CHECKPOINT_DIR, read_state
+from cc_torchrl.trainers.checkpoint import CHECKPOINT_DIR, load_checkpoint
 from cc_torchrl.trainers.update import NonFiniteError
 from tests.conftest import tiny
 from tests.objectives.helpers import SPEC, critics, deterministic_actor, make_batch, stochastic_actor
-from tests.reliability.envs import NAN_REWARD
+from tests.reliability.envs import NAN_OBSERVATION, NAN_REWARD
 from tests.reliability.helpers import run_cc_train
 
 OPTIM = {"lr": 1e-3, "actor_lr": None, "critic_lr": None, "alpha_lr": None, "critic_weight_decay": 0.0}
@@ -90,24 +91,36 @@ def test_an_infinite_gradient_stops_the_actor_update_before_it_is_applied():
     assert not (critic == step.loss.qvalue_network_params).all(), "the critic's finite update was applied"
 
 
-def test_a_nan_reward_from_the_environment_ends_the_run_and_keeps_the_last_checkpoint(tmp_path):
-    """The custom environment returns NaN rewards from its 220th step; checkpoints at 100 and 200."""
+NON_FINITE_DATA = [(NAN_REWARD, "next.reward"), (NAN_OBSERVATION, "next.observation")]
+
+
+@pytest.mark.parametrize("env, key", NON_FINITE_DATA, ids=[k for _, k in NON_FINITE_DATA])
+def test_non_finite_data_is_caught_when_collected_and_never_reaches_a_checkpoint(tmp_path, env, key):
+    """The custom environment turns NaN from its 220th step; checkpoints at 100 and 200. The batch of frames
+    201-250 is refused before it is stored; after the environment is fixed, resume=true finishes the run."""
     run = tmp_path / "run"
-    overrides = tiny([f"env.name=tests.reliability.envs:{NAN_REWARD}", "collector.total_frames=400",
-                      "checkpoint.every=100", "eval.episodes=0"], "td3")
-    result = run_cc_train(*overrides, f"hydra.run.dir={run}", cwd=tmp_path)
+    overrides = [*tiny([f"env.name=tests.reliability.envs:{env}", "collector.total_frames=400",
+                        "checkpoint.every=100", "eval.episodes=0"], "td3"), f"hydra.run.dir={run}"]
+    result = run_cc_train(*overrides, cwd=tmp_path)
     assert result.returncode == 3, result.stderr[-2000:]
     lines = result.stderr.splitlines()
     assert len(lines) == 1 and "Traceback" not in result.stdout + result.stderr
-    found = re.fullmatch(r"cc-train: error: non-finite loss_qvalue \(nan\) at frame (\d+) \(update \d+\): the run "
-                         r"stopped without applying this update; the last checkpoint, (\S+), is intact\. .*", lines[0])
-    assert found, lines[0]
-    frame, named = int(found.group(1)), found.group(2)
-    assert 220 < frame <= 400
+    named = run / CHECKPOINT_DIR / "frames_000000000200"
+    assert lines[0] == (
+        f"cc-train: error: non-finite {key} (nan) from env.name='tests.reliability.envs:{env}' at frame 220: the run "
+        f"stopped before storing its batch; the last checkpoint, {named}, is intact and holds only finite data. Fix "
+        "the environment, then run again with resume=true to continue from it.")
     checkpoints = sorted(p.name for p in (run / CHECKPOINT_DIR).iterdir())
     assert checkpoints == ["frames_000000000100", "frames_000000000200"], "a checkpoint was written after the NaN"
-    assert named == str(run / CHECKPOINT_DIR / "frames_000000000200")
-    state = read_state(named)
-    assert state["frames"] == 200
+    rb = make_replay_buffer(size=1000, batch_size=32)
+    state = load_checkpoint(named, rb)
+    assert state["frames"] == 200 and len(rb) == 200
+    held = rb.storage._storage[: len(rb)]
+    assert all(torch.isfinite(v).all() for v in held.values(True, True) if v.is_floating_point())
     assert all(torch.isfinite(v).all() for v in state["loss"].values() if v.is_floating_point())
     assert not (run / "summary.json").exists()
+    # the environment fixed: the same command with resume=true finishes from the intact checkpoint
+    result = run_cc_train(*overrides, "resume=true", cwd=tmp_path, CC_TEST_NAN_AFTER=str(10**9))
+    assert result.returncode == 0, result.stderr[-2000:]
+    summary = json.loads((run / "summary.json").read_text())
+    assert (summary["resumed_from_frames"], summary["frames"]) == (200, 400)

@@ -1,6 +1,7 @@
 """Bad input is refused before any work, with one message naming the key, the value and what was expected."""
 
 import dataclasses
+import math
 import re
 from pathlib import Path
 
@@ -12,7 +13,7 @@ from cc_torchrl.configs.schema import CheckpointConfig, ConfigError, EvalConfig,
 from cc_torchrl.envs import EnvError, check_env
 from cc_torchrl.trainers.loop import train
 from tests.conftest import compose_config, tiny
-from tests.reliability.envs import UNBOUNDED_ACTION
+from tests.reliability.envs import IMAGE_OBSERVATION, INT_OBSERVATION, MATRIX_ACTION, UNBOUNDED_ACTION
 
 CONF = Path(__file__).resolve().parents[2] / "conf"
 
@@ -59,7 +60,10 @@ BAD_INPUTS = [
     ("sac", ["checkpoint.keep=0"], "checkpoint.keep=0 is not supported; expected an integer >= 1."),
     ("sac", ["target_updater=hard", "target_updater.interval=0"],
      "target_updater.interval=0 is not supported; expected an integer >= 1."),
-    ("sac", ["seed=-1"], "seed=-1 is not supported; expected an integer >= 0."),
+    ("sac", ["seed=-1"], "seed=-1 is not supported; expected an integer in [0, 2147483647]."),
+    ("sac", [f"seed={2**64}"], f"seed={2**64} is not supported; expected an integer in [0, 2147483647]."),
+    ("sac", ["env.normalize_observations=true", "env.normalization_frames=1"],
+     "env.normalization_frames=1 is not supported; expected an integer >= 2."),
     ("sac", ["device=tpu"], "device='tpu' is not supported (not a device name); expected auto, cpu or an existing "
                             "device."),
     # keys that must agree with each other
@@ -74,6 +78,12 @@ BAD_INPUTS = [
      "expected at most 300."),
     ("sac", ["collector.total_frames=5000", "optim.batch_size=2000"],
      "optim.batch_size=2000 is larger than replay.size=1000, so no batch is ever sampled; expected at most 1000."),
+    ("sac", ["collector.total_frames=310"],
+     "collector.total_frames=310 is not a whole number of batches of collector.frames_per_batch=50; expected a "
+     "multiple of 50 (such as 300 or 350)."),
+    ("sac", ["collector.total_frames=null", "env.default_frames=320"],
+     "env.default_frames=320 is not a whole number of batches of collector.frames_per_batch=50; expected a "
+     "multiple of 50 (such as 300 or 350)."),
     ("sac", ["collector.frames_per_batch=500"],
      "collector.frames_per_batch=500 is larger than collector.total_frames=300; expected at most 300."),
     ("sac", ["eval.every=20"],
@@ -124,11 +134,35 @@ BAD_ENVS = [
     (f"tests.reliability.envs:{UNBOUNDED_ACTION}",
      rf"env.name='tests.reliability.envs:{UNBOUNDED_ACTION}' has action space Box\(-inf, inf, \(1,\), float32\); "
      r"expected a bounded continuous gymnasium Box"),
+    (f"tests.reliability.envs:{INT_OBSERVATION}",
+     rf"env.name='tests.reliability.envs:{INT_OBSERVATION}' has observation space Box\(-10, 10, \(2,\), int64\); "
+     r"expected a flat float gymnasium Box \(one float vector per step\)\.$"),
+    (f"tests.reliability.envs:{IMAGE_OBSERVATION}",
+     rf"env.name='tests.reliability.envs:{IMAGE_OBSERVATION}' has observation space Box\(-10.0, 10.0, \(2, 2\), "
+     r"float32\); expected a flat float gymnasium Box"),
+    (f"tests.reliability.envs:{MATRIX_ACTION}",
+     rf"env.name='tests.reliability.envs:{MATRIX_ACTION}' has action space Box\(-1.0, 1.0, \(2, 2\), float32\); "
+     r"expected a flat \(one-dimensional\) bounded continuous gymnasium Box\.$"),
+    (".foo:Bar-v0", r"env.name='.foo:Bar-v0' names module '.foo', whose import failed \(TypeError: the 'package' "
+                    r"argument is required .*\); expected an importable module path such as 'my_package.envs'\.$"),
+    ("cc_test_broken_module:Bar-v0",
+     r"env.name='cc_test_broken_module:Bar-v0' names module 'cc_test_broken_module', whose import failed "
+     r"\(RuntimeError: broken on purpose\); expected an importable module path such as 'my_package.envs'\.$"),
 ]
 
 
+@pytest.fixture
+def broken_module(tmp_path_factory, monkeypatch):
+    """An importable module that raises on import (written here: the doctest collector imports every module of
+    tests/)."""
+    folder = tmp_path_factory.mktemp("modules")
+    (folder / "cc_test_broken_module.py").write_text('raise RuntimeError("broken on purpose")\n')
+    monkeypatch.syspath_prepend(str(folder))
+    return folder
+
+
 @pytest.mark.parametrize("name, pattern", BAD_ENVS, ids=[n for n, _ in BAD_ENVS])
-def test_bad_environment_is_refused_naming_it_and_its_space(tmp_path, name, pattern):
+def test_bad_environment_is_refused_naming_it_and_its_space(tmp_path, broken_module, name, pattern):
     with pytest.raises(EnvError, match=pattern):
         check_env(name)
     with pytest.raises(EnvError, match=pattern):
@@ -148,6 +182,18 @@ def _all_schemas():
 #: fields whose type is their whole range
 FREE = {"project", "loss", "env", "network", "replay", "target_updater", "collector", "optim", "logger", "eval",
         "checkpoint", "health"}
+
+
+def test_the_largest_seed_runs(tmp_path):
+    summary = train(compose_config(tiny(["seed=2147483647", "collector.total_frames=150", "eval.episodes=1",
+                                         "eval.every=150"])), tmp_path)
+    assert summary["frames"] == 150 and summary["seeds"]["eval_env"] == 2147483647 + 10_000
+
+
+def test_normalization_from_two_frames_runs(tmp_path):
+    summary = train(compose_config(tiny(["env.normalize_observations=true", "env.normalization_frames=2",
+                                         "collector.total_frames=150"])), tmp_path)
+    assert summary["frames"] == 150 and math.isfinite(summary["eval_return_mean"])
 
 
 @pytest.mark.parametrize("schema", list(_all_schemas()), ids=lambda s: s.__name__)

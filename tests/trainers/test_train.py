@@ -10,7 +10,7 @@ from cc_torchrl.trainers.loop import ConfigError, train
 from tests.conftest import compose_config, tiny
 
 SUMMARY_KEYS = {"frames", "wall_time_s", "fps", "eval_return_mean", "eval_return_std", "best_eval_return",
-                "resumed_from_frames", "seed", "seeds", "health_warnings", "loss", "env"}
+                "resumed_from_frames", "segments", "seed", "seeds", "health_warnings", "loss", "env"}
 
 
 def check_run(run_dir, loss, frames=300, resumed_from=0):
@@ -57,7 +57,14 @@ def test_resume_continues_a_stopped_run(tmp_path):
     assert json.loads((tmp_path / "summary.json").read_text())["frames"] == 150
     resumed = compose_config(tiny(["resume=true"]))
     train(resumed, tmp_path)
-    check_run(tmp_path, "sac", frames=300, resumed_from=150)
+    summary = check_run(tmp_path, "sac", frames=300, resumed_from=150)
+    # every segment is accounted for: total wall time and frames/s over both
+    segments = summary["segments"]
+    assert [(s["from_frames"], s["to_frames"]) for s in segments] == [(0, 150), (150, 300)]
+    wall = sum(s["wall_time_s"] for s in segments)
+    assert summary["wall_time_s"] == pytest.approx(wall, abs=1e-3) and wall > segments[1]["wall_time_s"] > 0
+    assert summary["fps"] == pytest.approx(300 / wall, rel=1e-3)
+    assert segments[1]["fps"] == pytest.approx(150 / segments[1]["wall_time_s"], rel=1e-2)
 
 
 def test_resume_with_a_memmap_buffer_outlives_the_checkpoint_it_came_from(tmp_path):
