@@ -14,11 +14,13 @@ from dataclasses import dataclass
 import torch
 from tensordict import TensorDictBase, TensorDictParams
 from tensordict.nn import TensorDictModule
-from tensordict.utils import NestedKey
+from tensordict import TensorDict
+from tensordict.utils import NestedKey, unravel_key
 from torch import Tensor, nn
 from torchrl.data.tensor_specs import Bounded, Composite, TensorSpec
 from torchrl.objectives.common import LossModule
-from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator, distance_loss
+from torchrl.objectives.utils import ValueEstimators, _vmap_func, dispatch_value_estimator, distance_loss
+from torchrl.objectives.value import TD0Estimator
 
 from cc_torchrl.objectives import functional as F
 
@@ -26,7 +28,7 @@ __all__ = ["ActorCriticLoss", "LOSS_FUNCTIONS", "REDUCTIONS"]
 
 #: Critic distances a loss accepts as ``loss_function``.
 LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
-#: Reductions a loss accepts as ``reduction``.
+#: Reductions a loss accepts as ``reduction`` (``None`` means ``"mean"``, as in TorchRL).
 REDUCTIONS = ("mean", "sum", "none")
 
 
@@ -55,7 +57,10 @@ def action_bounds(action_spec: TensorSpec | None, action_key: NestedKey, owner: 
     A :class:`~torchrl.data.Composite` spec is indexed with ``action_key`` first.
     """
     if isinstance(action_spec, Composite):
+        container = action_spec[action_key[:-1]] if isinstance(action_key, tuple) and len(action_key) > 1 else action_spec
         action_spec = action_spec[action_key]
+        if action_spec is not None and len(container.shape):
+            action_spec = action_spec[(0,) * len(container.shape)]
     if not isinstance(action_spec, Bounded):
         raise ValueError(
             f"{owner}: action_spec={action_spec!r} is not supported; expected a "
@@ -65,6 +70,53 @@ def action_bounds(action_spec: TensorSpec | None, action_key: NestedKey, owner: 
     if bool((low > high).any()):
         raise ValueError(f"{owner}: action_spec has a low bound above its high bound ({low} > {high}).")
     return low.clone(), high.clone()
+
+
+def resolve_bounds(
+    action_spec: TensorSpec | None, bounds, action_key: NestedKey, owner: str
+) -> tuple[Tensor, Tensor]:
+    """The action bounds from exactly one of ``action_spec`` and ``bounds``, as TorchRL's TD3 takes them.
+
+    ``bounds`` is ``(low, high)``: numbers or tensors (one value per action dimension).
+
+    Examples:
+        >>> resolve_bounds(None, (-2.0, 2.0), "action", "TD3Loss")
+        (tensor(-2.), tensor(2.))
+    """
+    if (action_spec is None) == (bounds is None):
+        raise ValueError(
+            f"{owner}: got action_spec={action_spec!r} and bounds={bounds!r}; expected one of "
+            "action_spec and bounds, but not both."
+        )
+    if action_spec is not None:
+        return action_bounds(action_spec, action_key, owner)
+    try:
+        low, high = bounds
+    except (TypeError, ValueError):
+        raise ValueError(f"{owner}: bounds={bounds!r} is not supported; expected a pair (low, high).") from None
+    low = torch.as_tensor(low, dtype=torch.get_default_dtype()) if not isinstance(low, Tensor) else low
+    high = torch.as_tensor(high, dtype=low.dtype, device=low.device) if not isinstance(high, Tensor) else high
+    if bool((low > high).any()):
+        raise ValueError(f"{owner}: bounds={bounds!r} has a low bound above its high bound.")
+    return low.clone(), high.clone()
+
+
+def reject_deprecated(owner: str, *, gamma=None, priority_key=None) -> None:
+    """Refuse the constructor arguments TorchRL's losses accept only to point to their replacement.
+
+    TorchRL raises on both as well: the discount belongs to the value estimator and the
+    priority key to ``set_keys``.
+    """
+    if gamma is not None:
+        raise TypeError(
+            f"{owner}: gamma={gamma!r} in the constructor is not supported (TorchRL deprecated it too); "
+            "expected loss.make_value_estimator(gamma=...)."
+        )
+    if priority_key is not None:
+        raise RuntimeError(
+            f"{owner}: priority_key={priority_key!r} in the constructor is not supported (TorchRL deprecated "
+            "it too); expected loss.set_keys(priority=...)."
+        )
 
 
 #: ``(weight, bias, activation after it or None)`` of each layer of a plain MLP.
@@ -194,14 +246,13 @@ def cat_entries(tensordict: TensorDictBase, keys) -> Tensor:
     return torch.cat([tensordict.get(key) for key in keys], -1)
 
 
-def _functional(module: TensorDictModule, in_dims: tuple, randomness: str):
-    """``vmap`` a tensordict module over a stack of parameters (and optionally inputs)."""
+def _functional(module: TensorDictModule, in_dims: tuple, randomness: str, pseudo: bool):
+    """``vmap`` a tensordict module over a stack of parameters (and optionally inputs).
 
-    def call(td: TensorDictBase, params: TensorDictBase) -> TensorDictBase:
-        with params.to_module(module, preserve_module_state=False):
-            return module(td)
-
-    return torch.vmap(call, in_dims, randomness=randomness)
+    TorchRL's own wrapper; ``pseudo`` (the losses' ``deactivate_vmap``) runs a Python loop
+    over the members instead, for modules ``vmap`` cannot trace.
+    """
+    return _vmap_func(module, in_dims, randomness=randomness, pseudo_vmap=pseudo)
 
 
 class ActorCriticLoss(LossModule):
@@ -222,16 +273,19 @@ class ActorCriticLoss(LossModule):
     Keyword Args:
         num_actor_nets: ``None`` for a single actor, or the number of stacked actors.
         num_qvalue_nets: the number of critics in the ensemble.
-        action_spec: the action spec, required where the loss needs the action bounds.
-        needs_bounds: whether the loss needs ``action_spec`` to be bounded.
+        bounds: the per-dimension ``(low, high)`` action bounds where the loss needs them
+            (see :func:`resolve_bounds`), else ``None``.
+        action_spec: the action spec as given, kept for the losses that read it later.
         loss_function: the critic's distance, one of ``"l2"``, ``"l1"``, ``"smooth_l1"``.
         delay_actor: whether to keep a target copy of the actor.
         delay_qvalue: whether to keep a target copy of the critics.
         separate_losses: if ``True``, parameters the critic shares with the actor are trained by
             the actor loss only.
-        reduction: ``"mean"``, ``"sum"`` or ``"none"``.
+        reduction: ``"mean"``, ``"sum"``, ``"none"``, or ``None`` for ``"mean"``.
         use_prioritized_weights: ``True``/``"auto"`` to weight the losses by the
             ``priority_weight`` entry when it is present, ``False`` to ignore it.
+        deactivate_vmap: run the generic (module) path's ensemble calls as a loop over the
+            members instead of ``torch.vmap``, as TorchRL's argument of that name does.
     """
 
     @dataclass
@@ -244,8 +298,8 @@ class ActorCriticLoss(LossModule):
             priority: where the per-sample TD error is written (the prioritized sampler's
                 priority key).
             reward: the reward, read under ``"next"``.
-            done: the done flag, under ``"next"``; kept for compatibility with TorchRL's keys,
-                never used to stop bootstrapping.
+            done: the done flag, under ``"next"``; read by the multi-step estimators (TD(1),
+                TD(lambda)) to cut trajectories, never to stop bootstrapping.
             terminated: the termination flag, under ``"next"``; the only flag that stops
                 bootstrapping.
             priority_weight: the importance weight written by a prioritized sampler.
@@ -262,9 +316,14 @@ class ActorCriticLoss(LossModule):
     default_keys = _AcceptedKeys
     tensor_keys: _AcceptedKeys
     default_value_estimator = ValueEstimators.TD0
-    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0,)
+    SUPPORTED_VALUE_ESTIMATORS = (ValueEstimators.TD0, ValueEstimators.TD1, ValueEstimators.TDLambda)
     #: Attribute name of the critic; TorchRL's DDPG calls its critic ``value_network``.
     critic_name: str = "qvalue_network"
+    #: Whether the critics are one stacked ensemble (TorchRL's TD3 and SAC; even of one
+    #: member) or a single unstacked critic (TorchRL's DDPG).
+    stacked_critic: bool = True
+    #: The ``tensor_keys`` entry the value estimator reads the next-state value from.
+    value_estimator_key: str = "state_action_value"
 
     actor_network: TensorDictModule
     actor_network_params: TensorDictParams
@@ -283,16 +342,19 @@ class ActorCriticLoss(LossModule):
         *,
         num_actor_nets: int | None,
         num_qvalue_nets: int,
+        bounds: tuple[Tensor, Tensor] | None,
         action_spec: TensorSpec | None,
-        needs_bounds: bool,
         loss_function: str,
         delay_actor: bool,
         delay_qvalue: bool,
         separate_losses: bool,
-        reduction: str,
+        reduction: str | None,
         use_prioritized_weights: str | bool,
+        deactivate_vmap: bool = False,
     ) -> None:
         owner = type(self).__name__
+        if reduction is None:
+            reduction = "mean"
         check_choice(f"{owner}: loss_function", loss_function, LOSS_FUNCTIONS)
         check_choice(f"{owner}: reduction", reduction, REDUCTIONS)
         check_choice(f"{owner}: use_prioritized_weights", use_prioritized_weights, (True, False, "auto"))
@@ -305,13 +367,13 @@ class ActorCriticLoss(LossModule):
         self.delay_qvalue = delay_qvalue
         self.num_actor_nets = num_actor_nets
         self.num_qvalue_nets = num_qvalue_nets
+        self.deactivate_vmap = bool(deactivate_vmap)
         self._in_keys = None
 
         actor_network = self._as_members(actor_network, num_actor_nets, "actor_network")
-        critic_network = self._as_members(critic_network, num_qvalue_nets, self.critic_name)
-        # a one-member ensemble keeps unstacked parameters: TorchRL's conversion would expand
-        # a stack of one into non-trainable views
-        self._stacked_critic = num_qvalue_nets > 1
+        critic_network = self._as_members(
+            critic_network, num_qvalue_nets if self.stacked_critic else None, self.critic_name
+        )
         self.convert_to_functional(
             actor_network, "actor_network", num_actor_nets, create_target_params=delay_actor
         )
@@ -322,15 +384,12 @@ class ActorCriticLoss(LossModule):
         self.convert_to_functional(
             critic_network,
             self.critic_name,
-            num_qvalue_nets if self._stacked_critic else None,
+            num_qvalue_nets if self.stacked_critic else None,
             create_target_params=delay_qvalue,
             compare_against=policy_params,
         )
 
-        if action_spec is not None or needs_bounds:
-            low, high = action_bounds(action_spec, self.tensor_keys.action, owner)
-        else:
-            low = high = torch.zeros(0)
+        low, high = bounds if bounds is not None else (torch.zeros(0), torch.zeros(0))
         device = next(iter(self.actor_network_params.values(True, True))).device
         self.register_buffer("action_low", low.to(device))
         self.register_buffer("action_high", high.to(device))
@@ -347,8 +406,9 @@ class ActorCriticLoss(LossModule):
         """Return the form ``convert_to_functional`` takes for an ensemble of ``count``."""
         if isinstance(network, (list, tuple)):
             if count is None or len(network) != count:
-                raise ValueError(f"{name}: got a list of {len(network)} modules, expected {count}.")
-            return network[0] if count == 1 else list(network)
+                expected = "a single module" if count is None else f"{count} modules"
+                raise ValueError(f"{name}: got a list of {len(network)} modules, expected {expected}.")
+            return list(network)
         return network
 
     def _make_plans(self) -> None:
@@ -363,10 +423,11 @@ class ActorCriticLoss(LossModule):
         self._make_plans()
         randomness = self.vmap_randomness
         critic = self.critic
-        self._critic_shared = _functional(critic, (None, 0), randomness)
-        self._critic_paired = _functional(critic, (0, 0), randomness)
+        pseudo = self.deactivate_vmap
+        self._critic_shared = _functional(critic, (None, 0), randomness, pseudo)
+        self._critic_paired = _functional(critic, (0, 0), randomness, pseudo)
         if self.num_actor_nets is not None:
-            self._actor_shared = _functional(self.actor_network, (None, 0), randomness)
+            self._actor_shared = _functional(self.actor_network, (None, 0), randomness, pseudo)
 
     def _tensors(self, params: TensorDictBase, what: str, build):
         """``build(params)``: the raw tensors a fast path reads from ``params``, looked up once.
@@ -459,27 +520,38 @@ class ActorCriticLoss(LossModule):
 
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         if self._value_estimator is not None:
-            self._value_estimator.set_keys(
-                value=self.tensor_keys.state_action_value,
-                reward=self.tensor_keys.reward,
-                done=self.tensor_keys.done,
-                terminated=self.tensor_keys.terminated,
-            )
+            self._value_estimator.set_keys(**self._value_estimator_keys())
         self._in_keys = None
         if hasattr(self, "_critic_plan"):
             self._make_plans()
 
+    def _value_estimator_keys(self) -> dict[str, NestedKey]:
+        keys = self.tensor_keys
+        return {
+            "value": getattr(keys, self.value_estimator_key),
+            "reward": keys.reward,
+            "done": keys.done,
+            "terminated": keys.terminated,
+        }
+
     @property
     def in_keys(self) -> list[NestedKey]:
-        """Every input entry the loss reads."""
+        """Every input entry the loss reads (the keyword names of the tensordict-free call)."""
         if self._in_keys is None:
+            action = self.tensor_keys.action
+            critic_state = [key for key in self.critic.in_keys if key != action]
             keys = {
-                self.tensor_keys.action,
-                ("next", self.tensor_keys.reward),
-                ("next", self.tensor_keys.terminated),
-                *self.actor_network.in_keys,
-                *(("next", key) if isinstance(key, str) else ("next", *key) for key in self.actor_network.in_keys),
-                *self.critic.in_keys,
+                unravel_key(key)
+                for key in (
+                    action,
+                    ("next", self.tensor_keys.reward),
+                    ("next", self.tensor_keys.done),
+                    ("next", self.tensor_keys.terminated),
+                    *self.actor_network.in_keys,
+                    *(("next", key) for key in self.actor_network.in_keys),
+                    *self.critic.in_keys,
+                    *(("next", key) for key in critic_state),
+                )
             }
             self._in_keys = sorted(keys, key=str)
         return self._in_keys
@@ -491,24 +563,32 @@ class ActorCriticLoss(LossModule):
     # -- value estimator ---------------------------------------------------------------------
 
     def make_value_estimator(self, value_type: ValueEstimators | None = None, **hyperparams):
-        """Set the discount (``gamma``) of the one-step target.
+        """Choose the return estimator of the critic target: TD(0) (default), TD(1) or TD(lambda).
 
-        Only TD(0) is supported: every loss here learns from single transitions.
+        TorchRL's own estimator classes compute the target from the loss's next-state value
+        (``value_network=None``), as TorchRL's TD3 and SAC do; ``gamma``, ``lmbda`` and the
+        other hyperparameters are theirs. TD(1) and TD(lambda) read a batch laid out as
+        trajectories (time the last batch dimension) and cut them at ``("next", "done")``.
+        The default TD(0) estimator is computed in one fused expression that equals
+        :class:`~torchrl.objectives.value.TD0Estimator`'s.
 
         Examples:
             >>> import torch
             >>> from cc_torchrl.modules import make_deterministic_actor, make_qvalue
             >>> from cc_torchrl.objectives import DDPGLoss
             >>> from torchrl.data import Bounded
+            >>> from torchrl.objectives import ValueEstimators
             >>> spec = Bounded(-torch.ones(1), torch.ones(1), (1,))
             >>> loss = DDPGLoss(make_deterministic_actor(2, spec, hidden_sizes=(4,)),
             ...                 make_qvalue(2, 1, hidden_sizes=(4,)))
             >>> float(loss.make_value_estimator(gamma=0.98).value_estimator.gamma)
             0.98...
+            >>> type(loss.make_value_estimator(ValueEstimators.TDLambda, gamma=0.99, lmbda=0.9).value_estimator).__name__
+            'TDLambdaEstimator'
         """
         gamma = hyperparams.get("gamma")
-        if gamma is not None and not (0.0 <= float(gamma) < 1.0):
-            raise ValueError(f"{type(self).__name__}: gamma={gamma!r} is not supported; expected 0 <= gamma < 1.")
+        if gamma is not None and not (0.0 <= float(gamma) <= 1.0):
+            raise ValueError(f"{type(self).__name__}: gamma={gamma!r} is not supported; expected 0 <= gamma <= 1.")
         value_type, hp = self._prepare_value_estimator_kwargs(value_type, **hyperparams)
         if value_type is None:
             return self
@@ -516,28 +596,40 @@ class ActorCriticLoss(LossModule):
             self,
             value_type,
             supported=self.SUPPORTED_VALUE_ESTIMATORS,
-            tensor_keys={
-                "value": self.tensor_keys.state_action_value,
-                "reward": self.tensor_keys.reward,
-                "done": self.tensor_keys.done,
-                "terminated": self.tensor_keys.terminated,
-            },
+            tensor_keys=self._value_estimator_keys(),
             value_network=None,
             **hp,
         )
         return self
 
-    def _discount(self) -> Tensor:
-        return self.value_estimator.gamma
-
     # -- shared computations -----------------------------------------------------------------
 
     def _bellman_target(self, tensordict: TensorDictBase, next_value: Tensor) -> Tensor:
-        """``r + gamma (1 - terminated) V(s')``; ``next_value`` may carry leading dims."""
+        """The critic target from ``V(s')`` by the loss's value estimator; ``next_value`` may carry leading dims.
+
+        The default :class:`~torchrl.objectives.value.TD0Estimator` is the fused
+        ``r + gamma (1 - terminated) V(s')``; any other estimator (TD(1), TD(lambda), a TD(0)
+        with options) gets the next-state value under its value key and computes the target
+        itself, with the leading dimensions in front of the batch.
+        """
+        estimator = self.value_estimator
         batch = tensordict.batch_size
-        reward = tensordict.get(("next", self.tensor_keys.reward)).reshape(batch)
-        terminated = tensordict.get(("next", self.tensor_keys.terminated)).reshape(batch)
-        return F.td0_target(reward, terminated, next_value, self._discount())
+        keys = self.tensor_keys
+        if type(estimator) is TD0Estimator and not estimator.average_rewards:
+            reward = tensordict.get(("next", keys.reward)).reshape(batch)
+            terminated = tensordict.get(("next", keys.terminated)).reshape(batch)
+            return F.td0_target(reward, terminated, next_value, estimator.gamma)
+        lead = next_value.shape[: next_value.dim() - len(batch)]
+        entries = {}
+        for key in (keys.reward, keys.done, keys.terminated):
+            value = tensordict.get(("next", key), None)
+            if value is None and key == keys.done:  # a batch without done flags: only terminations cut
+                value = tensordict.get(("next", keys.terminated))
+            entries[unravel_key(("next", key))] = value.expand(*lead, *value.shape)
+        reward = entries[unravel_key(("next", keys.reward))]
+        entries[unravel_key(("next", estimator.tensor_keys.value))] = next_value.reshape(reward.shape)
+        inputs = TensorDict(entries, batch_size=[*lead, *batch], device=next_value.device)
+        return estimator.value_estimate(inputs).reshape(next_value.shape)
 
     def _act(self, tensordict: TensorDictBase, params: TensorDictBase, *, stacked: bool = False) -> Tensor:
         """The action of the actor with ``params`` on the actor's inputs of ``tensordict``.
@@ -622,31 +714,37 @@ class ActorCriticLoss(LossModule):
         paired: bool = False,
         action: Tensor | None = None,
         leading: int = 0,
+        detach: bool = False,
     ) -> Tensor:
         """Q values of the critic ensemble, ``[E, *batch]``.
 
         With ``paired=False`` every critic scores the same input; with ``paired=True`` the
         input carries the ensemble dimension in front and critic ``e`` scores slice ``e``.
         With ``action``, the critics score it in place of the batch's action (see
-        :meth:`_with_action` for ``leading``).
+        :meth:`_with_action` for ``leading``). With ``detach``, the inputs are cut from any
+        graph they carry (the critic loss trains the critics only, even when the batch's
+        action came from the actor).
         """
         if self._critic_plan is not None:
-            if action is not None and not paired and self._stacked_critic and self._critic_reads_action:
+            if action is not None and not paired and self.stacked_critic and self._critic_reads_action:
                 extra = action.dim() - 1 - leading - len(tensordict.batch_size)
                 if extra > 0:  # SD3's candidates: many actions per state
                     return self._mlp_q_values_per_state(tensordict, action, params, leading, extra)
-            return self._mlp_q_values(self._critic_input(tensordict, action, leading), params, paired=paired)
+            x = self._critic_input(tensordict, action, leading)
+            return self._mlp_q_values(x.detach() if detach else x, params, paired=paired)
         if action is not None:
             tensordict = self._with_action(tensordict, action, leading=leading)
         td = tensordict.select(*self.critic.in_keys, strict=False)
-        if not self._stacked_critic:
+        if detach:
+            td = td.detach()
+        if not self.stacked_critic:
             return self._critic_member_values(td, params).unsqueeze(0)
         call = self._critic_paired if paired else self._critic_shared
         return call(td, params).get(self.tensor_keys.state_action_value).squeeze(-1)
 
     def _mlp_q_values(self, x: Tensor, params: TensorDictBase, *, paired: bool) -> Tensor:
         """:meth:`_q_values` for a plain MLP critic (:func:`mlp_plan`) on its input ``x``: batched matmuls."""
-        if not self._stacked_critic:
+        if not self.stacked_critic:
             flat = x.reshape(-1, x.shape[-1])
             return mlp_forward(flat, self._critic_layers(params), stacked=False).reshape(1, *x.shape[:-1])
         lead = x.shape[1:-1] if paired else x.shape[:-1]
@@ -695,14 +793,14 @@ class ActorCriticLoss(LossModule):
         """Q values of one ensemble member, ``[*batch]`` (``action`` as in :meth:`_q_values`)."""
         if self._critic_plan is not None:
             layers = self._critic_layers(params)
-            if self._stacked_critic:
+            if self.stacked_critic:
                 layers = tuple((weight[member], bias[member], act) for weight, bias, act in layers)
             x = self._critic_input(tensordict, action, 0)
             out = mlp_forward(x.reshape(-1, x.shape[-1]), layers, stacked=False)
             return out.reshape(x.shape[:-1])
         if action is not None:
             tensordict = self._with_action(tensordict, action)
-        if self._stacked_critic:
+        if self.stacked_critic:
             params = params[member]
         td = tensordict.select(*self.critic.in_keys, strict=False)
         with params.to_module(self.critic, preserve_module_state=False):

@@ -8,7 +8,7 @@ from tensordict.nn import TensorDictModule, dispatch
 from torch import Tensor
 from torchrl.data.tensor_specs import TensorSpec
 
-from cc_torchrl.objectives.common import ActorCriticLoss
+from cc_torchrl.objectives.common import ActorCriticLoss, action_bounds, reject_deprecated
 
 __all__ = ["DDPGLoss"]
 
@@ -36,15 +36,18 @@ class DDPGLoss(ActorCriticLoss):
         delay_value: keep a target critic. Defaults to ``True``.
         separate_losses: train parameters the critic shares with the actor by the actor loss
             only. Defaults to ``False``.
-        reduction: ``"mean"`` (default), ``"sum"`` or ``"none"``.
+        gamma: refused, as by TorchRL: the discount is set by :meth:`make_value_estimator`.
+        reduction: ``"mean"`` (default; also ``None``), ``"sum"`` or ``"none"``.
         use_prioritized_weights: weight the losses by ``priority_weight`` when present
             (``"auto"``, default, or ``True``), or never (``False``).
         action_spec: optional; DDPG does not need the action bounds.
 
-    The output holds ``loss_actor``, ``loss_value``, ``target_value`` and
-    ``next_state_value`` (one value per sample) and detached diagnostics: ``q_mean``,
-    ``q_max``, ``q_min``, ``target_mean``, ``td_error_mean``, ``state_action_value_actor``. ``forward`` and
-    :meth:`value_loss` write ``|Q - y|`` into the input under the priority key.
+    ``forward`` returns TorchRL's entries: ``loss_actor``, ``loss_value``, ``pred_value`` and
+    ``target_value`` (one value per sample), ``pred_value_max`` and ``target_value_max``.
+    :meth:`value_loss` and :meth:`actor_loss` also return the detached diagnostics in their
+    metadata: ``q_mean``, ``q_max``, ``q_min``, ``target_mean``, ``td_error_mean``,
+    ``state_action_value_actor``. ``forward`` and :meth:`value_loss` write ``|Q - y|`` into
+    the input under the priority key.
 
     .. note::
         Deviations from the paper: none in the loss. TorchRL's loss writes the *squared* TD
@@ -80,7 +83,8 @@ class DDPGLoss(ActorCriticLoss):
     """
 
     critic_name = "value_network"
-    out_keys = ["loss_actor", "loss_value", "target_value", "next_state_value"]
+    stacked_critic = False
+    out_keys = ["loss_actor", "loss_value", "pred_value", "target_value", "pred_value_max", "target_value_max"]
 
     def __init__(
         self,
@@ -90,18 +94,23 @@ class DDPGLoss(ActorCriticLoss):
         loss_function: str = "l2",
         delay_actor: bool = True,
         delay_value: bool = True,
+        gamma: float | None = None,
         separate_losses: bool = False,
-        reduction: str = "mean",
+        reduction: str | None = None,
         use_prioritized_weights: str | bool = "auto",
         action_spec: TensorSpec | None = None,
     ) -> None:
+        owner = type(self).__name__
+        reject_deprecated(owner, gamma=gamma)
+        if action_spec is not None:  # not needed by DDPG; checked so that a wrong one is not silently kept
+            action_bounds(action_spec, "action", owner)
         super().__init__(
             actor_network,
             value_network,
             num_actor_nets=None,
             num_qvalue_nets=1,
+            bounds=None,
             action_spec=action_spec,
-            needs_bounds=False,
             loss_function=loss_function,
             delay_actor=delay_actor,
             delay_qvalue=delay_value,
@@ -136,10 +145,10 @@ class DDPGLoss(ActorCriticLoss):
             next_action = self._act(next_td, self.target_actor_params)
             next_value = self._q_values(next_td, self.target_critic_params, action=next_action)[0]
             target = self._bellman_target(tensordict, next_value)
-        pred = self._q_values(tensordict, self.critic_params)
+        pred = self._q_values(tensordict, self.critic_params, detach=True)
         loss, td_error = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
-        metadata.update(target_value=target, next_state_value=next_value)
+        metadata.update(pred_value=pred[0].detach(), target_value=target, next_state_value=next_value)
         return loss, metadata
 
     @dispatch
@@ -151,8 +160,20 @@ class DDPGLoss(ActorCriticLoss):
                 action, and ``("next", reward | terminated | <observation keys>)``.
 
         Returns:
-            A tensordict with ``loss_actor``, ``loss_value`` and the detached diagnostics.
+            A tensordict with TorchRL's entries: ``loss_actor``, ``loss_value``, ``pred_value``,
+            ``target_value``, ``pred_value_max`` and ``target_value_max``.
         """
         loss_value, value_meta = self.value_loss(tensordict)
-        loss_actor, actor_meta = self.actor_loss(tensordict)
-        return TensorDict({"loss_actor": loss_actor, "loss_value": loss_value, **value_meta, **actor_meta}, [])
+        loss_actor, _ = self.actor_loss(tensordict)
+        pred, target = value_meta["pred_value"], value_meta["target_value"]
+        return TensorDict(
+            {
+                "loss_actor": loss_actor,
+                "loss_value": loss_value,
+                "pred_value": pred,
+                "target_value": target,
+                "pred_value_max": pred.max(),
+                "target_value_max": target.max(),
+            },
+            [],
+        )

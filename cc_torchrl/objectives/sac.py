@@ -3,17 +3,36 @@
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule, dispatch
+from tensordict.nn import (
+    ProbabilisticTensorDictSequential,
+    TensorDictModule,
+    composite_lp_aggregate,
+    dispatch,
+    set_composite_lp_aggregate,
+)
+from tensordict.utils import NestedKey
 from torch import Tensor
-from torchrl.data.tensor_specs import TensorSpec
+from torchrl.data.tensor_specs import Composite, TensorSpec
 from torchrl.modules.distributions.utils import rsample_and_log_prob
 
 from cc_torchrl.objectives import functional as F
-from cc_torchrl.objectives.common import ActorCriticLoss, action_bounds, cat_entries, mlp_forward, mlp_layers
+from cc_torchrl.objectives.common import ActorCriticLoss, cat_entries, mlp_forward, mlp_layers, reject_deprecated
+
+#: What ``forward`` does with the scalar entries (``alpha``, ``entropy``) under ``reduction="none"``.
+SCALAR_OUTPUT_MODES = ("exclude", "non_tensor")
+
+
+def _spec_numel(spec: TensorSpec, container_shape: torch.Size) -> int:
+    """The number of action entries per sample in ``spec`` (summed over a composite's leaves)."""
+    if isinstance(spec, Composite):
+        return sum(_spec_numel(sub, container_shape) for sub in spec.values() if sub is not None)
+    return spec.shape[len(container_shape) :].numel()
 
 __all__ = ["SACLoss"]
 
@@ -55,14 +74,16 @@ class SACLoss(ActorCriticLoss):
 
     Args:
         actor_network: a probabilistic actor (for instance a tanh-normal
-            :class:`~torchrl.modules.ProbabilisticActor`) whose distribution is sampled by
-            reparameterization.
+            :class:`~torchrl.modules.ProbabilisticActor`, or one with a composite distribution
+            over several action heads) whose distribution is sampled by reparameterization.
         qvalue_network: one critic (expanded to ``num_qvalue_nets`` independent re-initialisations) or a list
             of ``num_qvalue_nets`` critics.
+        value_network: TorchRL's SAC v1 state-value network. Only ``None`` (SAC v2, the
+            version of the paper this loss implements) is supported; anything else is refused.
 
     Keyword Args:
-        action_spec: the action spec; used for ``target_entropy="auto"`` when given, else the
-            actor's ``spec`` is used.
+        action_spec: the action spec, bounded or not; used for ``target_entropy="auto"`` when
+            given, else the actor's ``spec`` is used.
         num_qvalue_nets: number of critics. Defaults to ``2``.
         loss_function: critic distance. Defaults to ``"l2"`` as in the paper; TorchRL's
             ``SACLoss`` defaults to ``"smooth_l1"``.
@@ -70,19 +91,31 @@ class SACLoss(ActorCriticLoss):
         min_alpha: lower clamp of the temperature, or ``None``.
         max_alpha: upper clamp of the temperature, or ``None``.
         fixed_alpha: keep the temperature at ``alpha_init``. Defaults to ``False``.
-        target_entropy: ``"auto"`` (``-dim(A)``, the paper's heuristic) or a number.
+        target_entropy: ``"auto"`` (``-dim(A)``, the paper's heuristic) or a number. ``"auto"``
+            is resolved on first use, with the action key then set.
         delay_actor: keep a target actor for the next-state samples. Defaults to ``False``
             (the paper samples ``a'`` from the current policy).
         delay_qvalue: keep target critics. Defaults to ``True``.
+        delay_value: TorchRL's target value network switch; without a value network (SAC v2)
+            it has no effect, as in TorchRL.
+        gamma, priority_key: refused, as by TorchRL: use :meth:`make_value_estimator` and
+            ``set_keys(priority=...)``.
         separate_losses: train parameters the critics share with the actor by the actor loss
             only. Defaults to ``False``.
-        reduction: ``"mean"`` (default), ``"sum"`` or ``"none"``.
+        reduction: ``"mean"`` (default; also ``None``), ``"sum"`` or ``"none"``.
+        skip_done_states: as TorchRL: the next-state action and its log-probability are zero
+            where ``("next", "done")`` is set (only ``terminated`` stops bootstrapping).
+        deactivate_vmap: loop over the critics instead of ``torch.vmap`` on the generic path.
         use_prioritized_weights: weight the losses by ``priority_weight`` when present.
+        scalar_output_mode: with ``reduction="none"``, ``"exclude"`` leaves ``alpha`` and
+            ``entropy`` out of ``forward``'s output, ``"non_tensor"`` adds them as non-tensor
+            entries; ``None`` warns and excludes them, as TorchRL does.
 
-    The output holds ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha``,
-    ``target_value`` and ``next_state_value`` (one value per sample), ``entropy``
-    (``-log pi`` averaged over the batch), ``log_std_mean`` (the actor's mean log standard
-    deviation, when its distribution exposes ``scale``) and the critic diagnostics.
+    ``forward`` returns TorchRL's entries: ``loss_actor``, ``loss_qvalue``, ``loss_alpha``,
+    ``alpha`` and ``entropy`` (``-log pi`` averaged over the batch). :meth:`value_loss`'s
+    metadata adds ``target_value`` and ``next_state_value`` (one value per sample) and the
+    critic diagnostics; :meth:`actor_loss`'s adds ``log_std_mean`` (the actor's mean log
+    standard deviation, when its distribution exposes ``scale``).
 
     .. note::
         Deviations from the paper: none in the loss. As in TorchRL, ``loss_alpha`` takes the
@@ -115,28 +148,67 @@ class SACLoss(ActorCriticLoss):
         Haarnoja et al., "Soft Actor-Critic Algorithms and Applications", arXiv:1812.05905, 2018.
     """
 
+    @dataclass
+    class _AcceptedKeys(ActorCriticLoss._AcceptedKeys):
+        """The tensordict keys SAC reads or writes; rename any with ``set_keys``.
+
+        Attributes:
+            value: the state-value key the value estimator reads the soft next-state value
+                from (TorchRL's name).
+            log_prob: the log-probability key of the actor's samples; set from the actor's
+                ``log_prob_keys`` at construction, as in TorchRL.
+        """
+
+        value: NestedKey = "state_value"
+        log_prob: NestedKey | None = None
+
+        def __post_init__(self):
+            if self.log_prob is None:
+                self.log_prob = "sample_log_prob" if composite_lp_aggregate(nowarn=True) else "action_log_prob"
+
+    default_keys = _AcceptedKeys
+    tensor_keys: _AcceptedKeys
+    value_estimator_key = "value"
     out_keys = ["loss_actor", "loss_qvalue", "loss_alpha", "alpha", "entropy"]
 
     def __init__(
         self,
         actor_network: ProbabilisticTensorDictSequential,
         qvalue_network: TensorDictModule | Sequence[TensorDictModule],
+        value_network: TensorDictModule | None = None,
         *,
-        action_spec: TensorSpec | None = None,
         num_qvalue_nets: int = 2,
         loss_function: str = "l2",
         alpha_init: float = 1.0,
         min_alpha: float | None = None,
         max_alpha: float | None = None,
+        action_spec: TensorSpec | None = None,
         fixed_alpha: bool = False,
         target_entropy: str | float = "auto",
         delay_actor: bool = False,
         delay_qvalue: bool = True,
+        delay_value: bool = True,
+        gamma: float | None = None,
+        priority_key: str | None = None,
         separate_losses: bool = False,
-        reduction: str = "mean",
+        reduction: str | None = None,
+        skip_done_states: bool = False,
+        deactivate_vmap: bool = False,
         use_prioritized_weights: str | bool = "auto",
+        scalar_output_mode: str | None = None,
     ) -> None:
         owner = type(self).__name__
+        if value_network is not None:
+            raise ValueError(
+                f"{owner}: value_network={type(value_network).__name__} is not supported; expected None. This "
+                "loss is SAC v2 (no state-value network, Haarnoja et al. 2018b); TorchRL's SACLoss still offers v1."
+            )
+        reject_deprecated(owner, gamma=gamma, priority_key=priority_key)
+        if scalar_output_mode is not None and scalar_output_mode not in SCALAR_OUTPUT_MODES:
+            raise ValueError(
+                f"{owner}: scalar_output_mode={scalar_output_mode!r} is not supported; expected None or one of "
+                f"{list(SCALAR_OUTPUT_MODES)}."
+            )
         if not (isinstance(alpha_init, (int, float)) and math.isfinite(alpha_init) and alpha_init > 0):
             raise ValueError(f"{owner}: alpha_init={alpha_init!r} is not supported; expected a finite number > 0.")
         for name, value in (("min_alpha", min_alpha), ("max_alpha", max_alpha)):
@@ -151,15 +223,27 @@ class SACLoss(ActorCriticLoss):
             qvalue_network,
             num_actor_nets=None,
             num_qvalue_nets=num_qvalue_nets,
+            bounds=None,
             action_spec=action_spec,
-            needs_bounds=False,
             loss_function=loss_function,
             delay_actor=delay_actor,
             delay_qvalue=delay_qvalue,
             separate_losses=separate_losses,
             reduction=reduction,
             use_prioritized_weights=use_prioritized_weights,
+            deactivate_vmap=deactivate_vmap,
         )
+        self.delay_value = delay_value
+        self.skip_done_states = skip_done_states
+        if self.reduction == "none" and scalar_output_mode is None:
+            warnings.warn(
+                f"{owner} with reduction='none' leaves the scalars alpha and entropy out of forward's output; "
+                "pass scalar_output_mode='exclude' to silence this, or 'non_tensor' to keep them.",
+                UserWarning,
+                stacklevel=2,
+            )
+            scalar_output_mode = "exclude"
+        self.scalar_output_mode = scalar_output_mode
         device = self.action_low.device
         self.fixed_alpha = fixed_alpha
         self.min_log_alpha = -math.inf if min_alpha is None else math.log(min_alpha)
@@ -169,16 +253,56 @@ class SACLoss(ActorCriticLoss):
             self.register_buffer("log_alpha", log_alpha)
         else:
             self.log_alpha = torch.nn.Parameter(log_alpha)
-        if target_entropy == "auto":
-            spec = action_spec if action_spec is not None else getattr(actor_network, "spec", None)
-            if spec is None:
-                raise ValueError(
-                    f"{owner}: target_entropy='auto' needs the action dimension; pass action_spec "
-                    "or a target_entropy number."
-                )
-            low, _ = action_bounds(spec, self.tensor_keys.action, owner)
-            target_entropy = -float(low.numel())
-        self.register_buffer("target_entropy", torch.tensor(float(target_entropy), device=device))
+        self._target_entropy_arg = target_entropy
+        if target_entropy != "auto":
+            self.register_buffer("_target_entropy", torch.tensor(float(target_entropy), device=device))
+        # the keys the actor samples and scores under, as TorchRL's SACLoss takes them
+        log_prob_keys = list(getattr(actor_network, "log_prob_keys", None) or [])
+        sample_keys = list(getattr(actor_network, "dist_sample_keys", None) or [])
+        if len(log_prob_keys) == 1 and len(sample_keys) == 1:
+            self.set_keys(log_prob=log_prob_keys[0], action=sample_keys[0])
+        elif len(log_prob_keys) > 1:
+            self.set_keys(log_prob=log_prob_keys, action=sample_keys)
+
+    @property
+    def target_entropy(self) -> Tensor:
+        """The entropy target of the temperature loss; ``"auto"`` is resolved (once) on first use.
+
+        ``-dim(A)`` of the action spec (``action_spec``, else the actor's ``spec``) under the
+        action key at that time, summed over the heads of a composite action.
+        """
+        value = self._buffers.get("_target_entropy")
+        if value is not None:
+            return value
+        owner = type(self).__name__
+        spec = self._action_spec if self._action_spec is not None else getattr(self.actor_network, "spec", None)
+        if spec is None:
+            raise ValueError(
+                f"{owner}: target_entropy='auto' needs the action dimension, and neither action_spec nor the "
+                "actor's spec gives it; expected an action_spec or a target_entropy number."
+            )
+        action_key = self.tensor_keys.action
+        if not isinstance(spec, Composite):
+            spec = Composite({action_key: spec})
+        nested = isinstance(action_key, tuple) and len(action_key) > 1
+        container_shape = spec[action_key[:-1]].shape if nested else spec.shape
+        leaf = spec.get(action_key, None)
+        if leaf is None:
+            raise ValueError(
+                f"{owner}: target_entropy='auto': the action spec has no entry under the action key "
+                f"{action_key!r}; expected an action_spec holding it, or a target_entropy number."
+            )
+        target = -float(_spec_numel(leaf, container_shape))
+        self.register_buffer("_target_entropy", torch.tensor(target, device=self.action_low.device))
+        return self._buffers["_target_entropy"]
+
+    def state_dict(self, *args, **kwargs):  # noqa: D102 (nn.Module's)
+        self.target_entropy  # noqa: B018 (resolved, so that the buffer is saved)
+        return super().state_dict(*args, **kwargs)
+
+    def load_state_dict(self, state_dict, *args, **kwargs):  # noqa: D102 (nn.Module's)
+        self.target_entropy  # noqa: B018 (resolved, so that the buffer is there to load into)
+        return super().load_state_dict(state_dict, *args, **kwargs)
 
     @property
     def alpha(self) -> Tensor:
@@ -186,6 +310,8 @@ class SACLoss(ActorCriticLoss):
         with torch.no_grad():
             self.log_alpha.clamp_(self.min_log_alpha, self.max_log_alpha)
             return self.log_alpha.exp()
+
+    _alpha = alpha  # TorchRL's name
 
     def _sample(self, tensordict: TensorDictBase, params) -> tuple[Tensor, Tensor, Tensor | None]:
         """Reparameterized action, its log-probability and the policy's scale (if exposed)."""
@@ -211,8 +337,22 @@ class SACLoss(ActorCriticLoss):
         td = tensordict.select(*self.actor_network.in_keys, strict=False)
         with params.to_module(self.actor_network, preserve_module_state=False):
             dist = self.actor_network.get_dist(td)
-        action, log_prob = rsample_and_log_prob(dist)
+        with set_composite_lp_aggregate(True):  # one log-probability over a composite's heads
+            action, log_prob = rsample_and_log_prob(dist)
         return action, log_prob, getattr(dist, "scale", None)
+
+    def _mask_done(self, tensordict: TensorDictBase, action, log_prob: Tensor):
+        """``skip_done_states``: zero action and log-probability where ``("next", done)`` is set."""
+        done = tensordict.get(("next", self.tensor_keys.done), None)
+        if done is None:
+            return action, log_prob
+        done = done.reshape(log_prob.shape)
+        keep = ~done
+        if isinstance(action, TensorDictBase):
+            action = action.apply(lambda x: x * keep.reshape(*keep.shape, *([1] * (x.dim() - keep.dim()))))
+        else:
+            action = action * keep.reshape(*keep.shape, *([1] * (action.dim() - keep.dim())))
+        return action, log_prob * keep
 
     def _make_plans(self) -> None:
         super()._make_plans()
@@ -260,10 +400,12 @@ class SACLoss(ActorCriticLoss):
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
             next_action, next_log_prob, _ = self._sample(next_td, self.target_actor_params)
+            if self.skip_done_states:
+                next_action, next_log_prob = self._mask_done(tensordict, next_action, next_log_prob)
             next_q = self._q_values(next_td, self.target_critic_params, action=next_action)
             next_value = F.sac_soft_value(next_q.amin(0), next_log_prob, self.alpha)
             target = self._bellman_target(tensordict, next_value)
-        pred = self._q_values(tensordict, self.critic_params)
+        pred = self._q_values(tensordict, self.critic_params, detach=True)
         loss, td_error = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(target_value=target, next_state_value=next_value)
@@ -302,20 +444,18 @@ class SACLoss(ActorCriticLoss):
             tensordict: a batch of transitions.
 
         Returns:
-            A tensordict with ``loss_actor``, ``loss_qvalue``, ``loss_alpha``, ``alpha``,
-            ``entropy`` and the detached diagnostics.
+            A tensordict with TorchRL's entries: ``loss_actor``, ``loss_qvalue``, ``loss_alpha``,
+            and (unless ``reduction="none"`` excludes them) ``alpha`` and ``entropy``.
         """
-        loss_qvalue, value_meta = self.value_loss(tensordict)
+        loss_qvalue, _ = self.value_loss(tensordict)
         loss_actor, actor_meta = self.actor_loss(tensordict)
-        loss_alpha, alpha_meta = self.alpha_loss(actor_meta.pop("log_prob"), tensordict)
-        return TensorDict(
-            {
-                "loss_actor": loss_actor,
-                "loss_qvalue": loss_qvalue,
-                "loss_alpha": loss_alpha,
-                **alpha_meta,
-                **value_meta,
-                **actor_meta,
-            },
-            [],
-        )
+        loss_alpha, alpha_meta = self.alpha_loss(actor_meta["log_prob"], tensordict)
+        losses = {"loss_actor": loss_actor, "loss_qvalue": loss_qvalue, "loss_alpha": loss_alpha}
+        scalars = {"alpha": alpha_meta["alpha"], "entropy": actor_meta["entropy"]}
+        if self.reduction != "none":
+            return TensorDict({**losses, **scalars}, [])
+        out = TensorDict(losses, tensordict.batch_size)
+        if self.scalar_output_mode == "non_tensor":
+            for key, value in scalars.items():
+                out.set_non_tensor(key, value)
+        return out

@@ -12,7 +12,13 @@ from torch import Tensor
 from torchrl.data.tensor_specs import TensorSpec
 
 from cc_torchrl.objectives import functional as F
-from cc_torchrl.objectives.common import ActorCriticLoss, check_non_negative, check_positive_int
+from cc_torchrl.objectives.common import (
+    ActorCriticLoss,
+    check_non_negative,
+    check_positive_int,
+    reject_deprecated,
+    resolve_bounds,
+)
 from cc_torchrl.objectives.targets import ForeachSoftUpdate
 
 __all__ = ["SD3Loss", "SD3Policy", "PairSoftUpdate", "SD3_BETA"]
@@ -74,7 +80,8 @@ class SD3Loss(ActorCriticLoss):
             of two.
 
     Keyword Args:
-        action_spec: the bounded action spec. Required.
+        action_spec: the bounded action spec. Give this or ``bounds``, not both.
+        bounds: ``(low, high)`` of the actions in place of ``action_spec``, as :class:`TD3Loss`.
         num_samples: ``K``, candidates per target. Defaults to ``50``.
         beta: inverse temperature of the softmax, ``>= 0``; see :data:`SD3_BETA` for the
             paper's per-task values. Defaults to ``0.05`` (Hopper's).
@@ -85,15 +92,19 @@ class SD3Loss(ActorCriticLoss):
         loss_function: critic distance. Defaults to ``"l2"``.
         delay_actor: keep target actors. Defaults to ``True``.
         delay_qvalue: keep target critics. Defaults to ``True``.
+        gamma, priority_key: refused, as by :class:`TD3Loss`.
         separate_losses: train parameters the critics share with the actors by the actor loss
             only. Defaults to ``False``.
-        reduction: ``"mean"`` (default), ``"sum"`` or ``"none"``.
+        reduction: ``"mean"`` (default; also ``None``), ``"sum"`` or ``"none"``.
+        deactivate_vmap: loop over the pairs instead of ``torch.vmap`` on the generic path.
         use_prioritized_weights: weight the losses by ``priority_weight`` when present.
 
-    The output holds ``loss_actor`` (both actors' losses summed), ``loss_qvalue`` (both
-    critics' losses summed), ``target_value`` and ``next_state_value`` of shape
-    ``[2, *batch]`` (critic 1's and critic 2's), and the detached diagnostics of TD3 plus
-    ``effective_samples``, the mean Kish effective number of samples of the softmax weights.
+    ``forward`` returns the entries of :class:`TD3Loss`: ``loss_actor`` (both actors'
+    losses summed), ``loss_qvalue`` (both critics' losses summed), ``pred_value``,
+    ``state_action_value_actor``, and ``target_value`` and ``next_state_value`` of shape
+    ``[2, *batch]`` (critic 1's and critic 2's). :meth:`value_loss`'s metadata adds the
+    detached diagnostics of TD3 and ``effective_samples``, the mean Kish effective number
+    of samples of the softmax weights.
 
     .. note::
         Deviations from the reference implementation:
@@ -129,7 +140,9 @@ class SD3Loss(ActorCriticLoss):
         Pan, Cai & Huang, "Softmax Deep Double Deterministic Policy Gradients", NeurIPS 2020.
     """
 
-    out_keys = ["loss_actor", "loss_qvalue", "target_value", "next_state_value"]
+    #: ``forward``'s entries, in TorchRL's order (``out_keys`` may narrow them with ``select_out_keys``).
+    FORWARD_KEYS = ("loss_actor", "loss_qvalue", "pred_value", "state_action_value_actor", "next_state_value", "target_value")
+    out_keys = list(FORWARD_KEYS)
     _schedulable_buffers = frozenset({"policy_noise", "noise_clip"})
     NUM_PAIRS = 2
 
@@ -138,7 +151,8 @@ class SD3Loss(ActorCriticLoss):
         actor_network: TensorDictModule | Sequence[TensorDictModule],
         qvalue_network: TensorDictModule | Sequence[TensorDictModule],
         *,
-        action_spec: TensorSpec,
+        action_spec: TensorSpec | None = None,
+        bounds: tuple | None = None,
         num_samples: int = 50,
         beta: float = 0.05,
         policy_noise: float | Tensor = 0.2,
@@ -147,11 +161,15 @@ class SD3Loss(ActorCriticLoss):
         loss_function: str = "l2",
         delay_actor: bool = True,
         delay_qvalue: bool = True,
+        gamma: float | None = None,
+        priority_key: str | None = None,
         separate_losses: bool = False,
-        reduction: str = "mean",
+        reduction: str | None = None,
+        deactivate_vmap: bool = False,
         use_prioritized_weights: str | bool = "auto",
     ) -> None:
         owner = type(self).__name__
+        reject_deprecated(owner, gamma=gamma, priority_key=priority_key)
         check_positive_int(f"{owner}: num_samples", num_samples)
         check_non_negative(f"{owner}: beta", beta)
         check_non_negative(f"{owner}: policy_noise", policy_noise)
@@ -161,14 +179,15 @@ class SD3Loss(ActorCriticLoss):
             qvalue_network,
             num_actor_nets=self.NUM_PAIRS,
             num_qvalue_nets=self.NUM_PAIRS,
+            bounds=resolve_bounds(action_spec, bounds, self.default_keys.action, owner),
             action_spec=action_spec,
-            needs_bounds=True,
             loss_function=loss_function,
             delay_actor=delay_actor,
             delay_qvalue=delay_qvalue,
             separate_losses=separate_losses,
             reduction=reduction,
             use_prioritized_weights=use_prioritized_weights,
+            deactivate_vmap=deactivate_vmap,
         )
         self.num_samples = num_samples
         self.beta = float(beta)
@@ -232,10 +251,11 @@ class SD3Loss(ActorCriticLoss):
             weights = F.softmax_weights(q, self.beta, log_density)
             next_value = (weights * q).sum(-1)  # [P, *B]
             target = self._bellman_target(tensordict, next_value)
-        pred = self._q_values(tensordict, self._pairs(self.critic_params, pair))  # critic i on (s, a): [P, *B]
+        pred = self._q_values(tensordict, self._pairs(self.critic_params, pair), detach=True)  # critic i on (s, a): [P, *B]
         loss, td_error = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(
+            pred_value=pred.detach(),
             target_value=target,
             next_state_value=next_value,
             effective_samples=F.effective_sample_size(weights).mean(),
@@ -250,12 +270,12 @@ class SD3Loss(ActorCriticLoss):
             tensordict: a batch of transitions.
 
         Returns:
-            A tensordict with ``loss_actor``, ``loss_qvalue``, ``target_value``,
-            ``next_state_value`` and the detached diagnostics.
+            A tensordict with the entries of :attr:`out_keys`.
         """
         loss_qvalue, value_meta = self.value_loss(tensordict)
         loss_actor, actor_meta = self.actor_loss(tensordict)
-        return TensorDict({"loss_actor": loss_actor, "loss_qvalue": loss_qvalue, **value_meta, **actor_meta}, [])
+        entries = {"loss_actor": loss_actor, "loss_qvalue": loss_qvalue, **value_meta, **actor_meta}
+        return TensorDict({key: entries[key] for key in self.FORWARD_KEYS}, [])
 
 
 class SD3Policy(TensorDictModuleBase):

@@ -11,7 +11,7 @@ from torch import Tensor
 from torchrl.data.tensor_specs import TensorSpec
 
 from cc_torchrl.objectives import functional as F
-from cc_torchrl.objectives.common import ActorCriticLoss, check_non_negative
+from cc_torchrl.objectives.common import ActorCriticLoss, check_non_negative, reject_deprecated, resolve_bounds
 
 __all__ = ["TD3Loss"]
 
@@ -38,7 +38,9 @@ class TD3Loss(ActorCriticLoss):
 
     Keyword Args:
         action_spec: the bounded action spec; its per-dimension bounds clip the smoothed
-            target action. Required.
+            target action. Give this or ``bounds``, not both.
+        bounds: ``(low, high)`` of the actions (numbers or per-dimension tensors), in place
+            of ``action_spec``, as TorchRL's ``TD3Loss`` takes them.
         num_qvalue_nets: number of critics. Defaults to ``2``.
         policy_noise: ``sigma``, standard deviation of the target smoothing noise, in action
             units (a scalar or one value per action dimension). Defaults to ``0.2``.
@@ -47,15 +49,20 @@ class TD3Loss(ActorCriticLoss):
             ``TD3Loss`` defaults to ``"smooth_l1"``.
         delay_actor: keep a target actor. Defaults to ``True``.
         delay_qvalue: keep target critics. Defaults to ``True``.
+        gamma, priority_key: refused, as by TorchRL: use :meth:`make_value_estimator` and
+            ``set_keys(priority=...)``.
         separate_losses: train parameters the critics share with the actor by the actor loss
             only. Defaults to ``False``.
-        reduction: ``"mean"`` (default), ``"sum"`` or ``"none"``.
+        reduction: ``"mean"`` (default; also ``None``), ``"sum"`` or ``"none"``.
+        deactivate_vmap: loop over the critics instead of ``torch.vmap`` on the generic path.
         use_prioritized_weights: weight the losses by ``priority_weight`` when present.
 
-    The output holds ``loss_actor``, ``loss_qvalue``, ``target_value`` and
-    ``next_state_value`` (one value per sample), and the detached diagnostics ``q_mean``,
-    ``q_max``, ``q_min``, ``q_gap`` (mean spread of the ensemble), ``target_mean``,
-    ``td_error_mean``, ``state_action_value_actor``.
+    ``forward`` returns TorchRL's entries: ``loss_actor``, ``loss_qvalue``, ``pred_value``
+    (``[num_qvalue_nets, *batch]``), ``state_action_value_actor`` (the mean of
+    ``Q_1(s, pi(s))``), ``next_state_value`` and ``target_value`` (one value per sample).
+    :meth:`value_loss`'s metadata adds the detached diagnostics ``q_mean``, ``q_max``,
+    ``q_min``, ``q_gap`` (mean spread of the ensemble), ``target_mean`` and
+    ``td_error_mean``.
 
     .. note::
         Deviations from the paper: none in the loss. The priority written is
@@ -87,7 +94,9 @@ class TD3Loss(ActorCriticLoss):
         Methods", ICML 2018.
     """
 
-    out_keys = ["loss_actor", "loss_qvalue", "target_value", "next_state_value"]
+    #: ``forward``'s entries, in TorchRL's order (``out_keys`` may narrow them with ``select_out_keys``).
+    FORWARD_KEYS = ("loss_actor", "loss_qvalue", "pred_value", "state_action_value_actor", "next_state_value", "target_value")
+    out_keys = list(FORWARD_KEYS)
     _schedulable_buffers = frozenset({"policy_noise", "noise_clip"})
 
     def __init__(
@@ -95,18 +104,23 @@ class TD3Loss(ActorCriticLoss):
         actor_network: TensorDictModule,
         qvalue_network: TensorDictModule | Sequence[TensorDictModule],
         *,
-        action_spec: TensorSpec,
+        action_spec: TensorSpec | None = None,
+        bounds: tuple | None = None,
         num_qvalue_nets: int = 2,
         policy_noise: float | Tensor = 0.2,
         noise_clip: float | Tensor = 0.5,
         loss_function: str = "l2",
         delay_actor: bool = True,
         delay_qvalue: bool = True,
+        gamma: float | None = None,
+        priority_key: str | None = None,
         separate_losses: bool = False,
-        reduction: str = "mean",
+        reduction: str | None = None,
+        deactivate_vmap: bool = False,
         use_prioritized_weights: str | bool = "auto",
     ) -> None:
         owner = type(self).__name__
+        reject_deprecated(owner, gamma=gamma, priority_key=priority_key)
         check_non_negative(f"{owner}: policy_noise", policy_noise)
         check_non_negative(f"{owner}: noise_clip", noise_clip)
         super().__init__(
@@ -114,14 +128,15 @@ class TD3Loss(ActorCriticLoss):
             qvalue_network,
             num_actor_nets=None,
             num_qvalue_nets=num_qvalue_nets,
+            bounds=resolve_bounds(action_spec, bounds, self.default_keys.action, owner),
             action_spec=action_spec,
-            needs_bounds=True,
             loss_function=loss_function,
             delay_actor=delay_actor,
             delay_qvalue=delay_qvalue,
             separate_losses=separate_losses,
             reduction=reduction,
             use_prioritized_weights=use_prioritized_weights,
+            deactivate_vmap=deactivate_vmap,
         )
         self._register_action_buffer("policy_noise", policy_noise)
         self._register_action_buffer("noise_clip", noise_clip)
@@ -154,10 +169,10 @@ class TD3Loss(ActorCriticLoss):
             next_q = self._q_values(next_td, self.target_critic_params, action=next_action)
             next_value = next_q.amin(0)
             target = self._bellman_target(tensordict, next_value)
-        pred = self._q_values(tensordict, self.critic_params)
+        pred = self._q_values(tensordict, self.critic_params, detach=True)
         loss, td_error = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
-        metadata.update(target_value=target, next_state_value=next_value)
+        metadata.update(pred_value=pred.detach(), target_value=target, next_state_value=next_value)
         return loss, metadata
 
     @dispatch
@@ -168,9 +183,9 @@ class TD3Loss(ActorCriticLoss):
             tensordict: a batch of transitions.
 
         Returns:
-            A tensordict with ``loss_actor``, ``loss_qvalue``, ``target_value``,
-            ``next_state_value`` and the detached diagnostics.
+            A tensordict with TorchRL's entries (:attr:`out_keys`).
         """
         loss_qvalue, value_meta = self.value_loss(tensordict)
         loss_actor, actor_meta = self.actor_loss(tensordict)
-        return TensorDict({"loss_actor": loss_actor, "loss_qvalue": loss_qvalue, **value_meta, **actor_meta}, [])
+        entries = {"loss_actor": loss_actor, "loss_qvalue": loss_qvalue, **value_meta, **actor_meta}
+        return TensorDict({key: entries[key] for key in self.FORWARD_KEYS}, [])

@@ -85,7 +85,11 @@ def test_wrong_types_fail_at_compose_time(override):
 LOSS_SCHEMAS = {"ddpg": DDPGLossConfig, "td3": TD3LossConfig, "sac": SACLossConfig, "sd3": SD3LossConfig}
 #: Constructor arguments the pipeline leaves at their defaults (or fills itself).
 NOT_CONFIGURED = {"actor_network", "qvalue_network", "value_network", "action_spec", "separate_losses", "reduction",
-                  "use_prioritized_weights", "delay_actor", "delay_qvalue"}
+                  "use_prioritized_weights", "delay_actor", "delay_qvalue",
+                  # TorchRL's constructor surface, taken for drop-in use and not a pipeline choice:
+                  # loss.gamma goes to make_value_estimator, the action bounds come from the env's spec
+                  "gamma", "priority_key", "bounds", "deactivate_vmap", "delay_value", "skip_done_states",
+                  "scalar_output_mode"}
 
 
 @pytest.mark.parametrize("name", sorted(LOSSES))

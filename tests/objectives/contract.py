@@ -1,4 +1,4 @@
-"""The contract every cc_torchrl loss keeps (DESIGN.md section 4).
+"""The contract every cc_torchrl loss keeps (the docs' architecture page, "The loss contract").
 
 Each loss's test class inherits :class:`LossContract` and fills in ``make_loss`` and
 ``reference``; every test here then runs against that loss.
@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-from torchrl.objectives import HardUpdate, SoftUpdate
+from torchrl.objectives import HardUpdate, SoftUpdate, ValueEstimators
+from torchrl.objectives.value import TD0Estimator
 
 from tests.objectives.helpers import DEFAULT_KEYS, LOSS_KEYS, RENAMED_KEYS, columns, make_batch, raw_critic
 
@@ -34,6 +35,22 @@ def total_loss(out) -> torch.Tensor:
     return sum(v for k, v in out.items() if k.startswith("loss_"))
 
 
+def passes(loss, td) -> dict[str, torch.Tensor]:
+    """Every loss term with the metadata of ``value_loss``, ``actor_loss`` (and SAC's ``alpha_loss``).
+
+    Run in ``forward``'s order, so that one seed gives ``forward``'s draws.
+    """
+    critic_key = "loss_value" if loss.critic_name == "value_network" else "loss_qvalue"
+    loss_critic, out = loss.value_loss(td)
+    out = {**out, critic_key: loss_critic}
+    loss_actor, actor_meta = loss.actor_loss(td)
+    out.update(actor_meta, loss_actor=loss_actor)
+    if hasattr(loss, "alpha_loss"):
+        loss_alpha, alpha_meta = loss.alpha_loss(out.pop("log_prob"), td)
+        out.update(alpha_meta, loss_alpha=loss_alpha)
+    return out
+
+
 class LossContract:
     """Shared checks; subclasses set ``critic_loss_key`` and implement the two hooks."""
 
@@ -45,7 +62,7 @@ class LossContract:
         raise NotImplementedError
 
     def reference(self, loss, td, seed: int) -> dict[str, torch.Tensor]:  # pragma: no cover - abstract
-        """Hand-computed ``loss_actor``, critic loss and ``target_value`` for ``seeded(loss, td)``."""
+        """Hand-computed ``loss_actor``, critic loss and ``target_value`` for ``seeded(passes, loss, td)``."""
         raise NotImplementedError
 
     def set_loss_keys(self, loss, keys):
@@ -57,7 +74,7 @@ class LossContract:
         loss = self.make_loss()
         perturb_targets(loss)
         td = make_batch()
-        out = seeded(loss, td.clone(), seed=3)
+        out = seeded(passes, loss, td.clone(), seed=3)
         expected = self.reference(loss, td.clone(), seed=3)
         for key, value in expected.items():
             torch.testing.assert_close(out[key], value, atol=ATOL, rtol=1e-5, msg=lambda m: f"{key}: {m}")
@@ -66,12 +83,62 @@ class LossContract:
 
     def test_output_keys_and_detached_diagnostics(self):
         loss = self.make_loss()
-        out = seeded(loss, make_batch())
+        out = seeded(passes, loss, make_batch())
         expected = {"loss_actor", self.critic_loss_key, *self.extra_loss_keys, "target_value", "next_state_value"}
         assert expected <= set(out.keys())
         for key in (*DIAGNOSTICS, *self.extra_diagnostics):
             assert out[key].shape == () and not out[key].requires_grad, key
             assert torch.isfinite(out[key]), key
+
+    def test_forward_returns_out_keys_from_the_same_pass(self):
+        loss = self.make_loss()
+        out = seeded(loss, make_batch())
+        assert list(out.keys()) == list(loss.out_keys)
+        full = seeded(passes, loss, make_batch())
+        for key in out.keys():
+            if key in full:
+                torch.testing.assert_close(out[key], full[key], msg=lambda m: f"{key}: {m}")
+        # the logging idiom works where forward's entries are scalars
+        scalars = {k: v.item() for k, v in out.items() if v.numel() == 1}
+        assert "loss_actor" in scalars
+
+    def test_select_out_keys_returns_only_the_selection(self):
+        loss = self.make_loss()
+        loss.select_out_keys("loss_actor", self.critic_loss_key)
+        out = seeded(loss, make_batch())
+        assert set(out.keys()) == {"loss_actor", self.critic_loss_key}
+
+    def test_keyword_call_equals_the_tensordict_call(self):
+        loss = self.make_loss()
+        td = make_batch()
+        kwargs = {"_".join((key,) if isinstance(key, str) else key): td.get(key) for key in loss.in_keys}
+        assert "next_done" in kwargs
+        loss.select_out_keys("loss_actor", self.critic_loss_key)
+        by_td = seeded(loss, td.clone())
+        by_kwargs = seeded(loss, **kwargs)
+        torch.testing.assert_close(by_kwargs[0], by_td["loss_actor"])
+        torch.testing.assert_close(by_kwargs[1], by_td[self.critic_loss_key])
+
+    # -- independence of the losses ------------------------------------------------------
+
+    def test_critic_loss_trains_the_critics_only(self):
+        loss = self.make_loss()
+        td = make_batch()
+        # an action that carries the actor's graph, as one fresh from the actor does
+        actor_params = list(loss.actor_network_params.values(True, True))
+        td.set("action", td["action"] + 0 * actor_params[0].sum())
+        loss_critic, _ = seeded(loss.value_loss, td)
+        loss_critic.backward()
+        assert all(p.grad is None or not p.grad.any() for p in actor_params)
+        assert any(p.grad is not None and p.grad.any() for p in loss.critic_params.values(True, True))
+
+    def test_actor_loss_trains_the_actor_only(self):
+        loss = self.make_loss()
+        loss_actor, _ = seeded(loss.actor_loss, make_batch())
+        loss_actor.backward()
+        assert all(p.grad is None or not p.grad.any() for p in loss.critic_params.values(True, True))
+        trainable = [p for p in loss.actor_network_params.values(True, True) if p.requires_grad]
+        assert trainable and all(p.grad is not None and p.grad.any() for p in trainable)
 
     def test_gradients_reach_every_trainable_tensor_and_no_target(self):
         loss = self.make_loss()
@@ -144,7 +211,7 @@ class LossContract:
         state = losses["none"].state_dict()
         for loss in losses.values():
             loss.load_state_dict(state)
-        outs = {r: seeded(loss, make_batch()) for r, loss in losses.items()}
+        outs = {r: seeded(passes, loss, make_batch()) for r, loss in losses.items()}
         for key in ("loss_actor", self.critic_loss_key, *self.extra_loss_keys):
             none = outs["none"][key]
             assert none.shape == (make_batch().shape[0],), key
@@ -178,6 +245,43 @@ class LossContract:
         with pytest.raises(ValueError, match="gamma=1.5"):
             loss.make_value_estimator(gamma=1.5)
 
+    def test_fused_td0_target_equals_torchrl_td0_estimator(self):
+        loss = self.make_loss()
+        loss.make_value_estimator(gamma=0.8)
+        td = make_batch()
+        _, meta = seeded(loss.value_loss, td)
+        estimator = TD0Estimator(gamma=0.8, value_network=None)
+        estimator.set_keys(value="next_value")
+        next_value = meta["next_state_value"]
+        expected = []
+        for v in next_value.reshape(-1, td.shape[0]):  # SD3: one row per pair
+            expected.append(estimator.value_estimate(td.clone().set(("next", "next_value"), v.unsqueeze(-1))).squeeze(-1))
+        torch.testing.assert_close(meta["target_value"], torch.stack(expected).reshape(next_value.shape))
+
+    @pytest.mark.parametrize("value_type", [ValueEstimators.TD1, ValueEstimators.TDLambda])
+    def test_multi_step_estimators_match_a_hand_recursion(self, value_type):
+        loss = self.make_loss()
+        gamma, lmbda = 0.9, (1.0 if value_type is ValueEstimators.TD1 else 0.7)
+        hyper = {"gamma": gamma} if value_type is ValueEstimators.TD1 else {"gamma": gamma, "lmbda": lmbda}
+        loss.make_value_estimator(value_type, **hyper)
+        td = make_batch()  # read as one trajectory: time is the batch dimension
+        _, meta = seeded(loss.value_loss, td)
+        v = meta["next_state_value"]
+        reward = td["next", "reward"].squeeze(-1)
+        term, done = td["next", "terminated"].squeeze(-1), td["next", "done"].squeeze(-1)
+        expected = torch.zeros_like(v)
+        steps = td.shape[0]
+        for t in reversed(range(steps)):
+            # the lambda-return: cut at every done and at the end of the batch
+            cut = bool(done[t]) or t == steps - 1
+            bootstrap = v[..., t] if cut else (1 - lmbda) * v[..., t] + lmbda * expected[..., t + 1]
+            expected[..., t] = reward[t] + gamma * (~term[t]).float() * bootstrap
+        torch.testing.assert_close(meta["target_value"], expected, atol=ATOL, rtol=1e-5)
+        # and it differs from TD(0) on the steps that are not cut
+        loss.make_value_estimator(gamma=gamma)
+        _, meta0 = seeded(loss.value_loss, td)
+        assert not torch.allclose(meta0["target_value"], meta["target_value"])
+
     # -- keys ----------------------------------------------------------------------------
 
     def test_set_keys_renames_every_key(self):
@@ -191,8 +295,8 @@ class LossContract:
         weights = torch.linspace(0.5, 1.5, td.shape[0])
         td.set("priority_weight", weights)
         td_renamed.set(RENAMED_KEYS["priority_weight"], weights)
-        out = seeded(loss, td)
-        out_renamed = seeded(renamed, td_renamed)
+        out = seeded(passes, loss, td)
+        out_renamed = seeded(passes, renamed, td_renamed)
         for key in ("loss_actor", self.critic_loss_key, "target_value"):
             torch.testing.assert_close(out[key], out_renamed[key])
         assert RENAMED_KEYS["priority"] in td_renamed.keys()

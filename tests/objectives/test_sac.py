@@ -7,7 +7,7 @@ from torchrl.objectives import SACLoss as TorchRLSACLoss
 
 from cc_torchrl.modules import make_tanh_normal_actor
 from cc_torchrl.objectives import SACLoss
-from tests.objectives.contract import LossContract, seeded
+from tests.objectives.contract import LossContract, passes, seeded
 from tests.objectives.helpers import (
     ACT_DIM,
     DEFAULT_KEYS,
@@ -31,6 +31,8 @@ class TestSACLoss(LossContract):
 
     def make_loss(self, keys=DEFAULT_KEYS, **kwargs):
         kwargs.setdefault("alpha_init", 0.5)
+        if kwargs.get("reduction") == "none":
+            kwargs.setdefault("scalar_output_mode", "exclude")
         loss = SACLoss(stochastic_actor(keys), critics(2, keys), action_spec=SPEC, **kwargs)
         if keys is DEFAULT_KEYS:
             assert loss._critic_plan is not None and loss._gaussian_plan is not None
@@ -150,6 +152,8 @@ class TestSACLossGeneric(TestSACLoss):
 
     def make_loss(self, keys=DEFAULT_KEYS, **kwargs):
         kwargs.setdefault("alpha_init", 0.5)
+        if kwargs.get("reduction") == "none":
+            kwargs.setdefault("scalar_output_mode", "exclude")
         loss = SACLoss(generic_stochastic_actor(keys), generic_critics(2, keys), action_spec=SPEC, **kwargs)
         assert loss._critic_plan is None and loss._gaussian_plan is None
         return loss
@@ -159,8 +163,9 @@ def test_renamed_keys_keep_the_fast_paths():
     from tests.objectives.helpers import RENAMED_KEYS
 
     loss = SACLoss(stochastic_actor(RENAMED_KEYS), critics(2, RENAMED_KEYS), action_spec=SPEC)
-    assert loss._gaussian_plan is None  # built for "act" while the loss still reads "action"
-    loss.set_keys(action=RENAMED_KEYS["action"], state_action_value=RENAMED_KEYS["state_action_value"])
+    # the action key comes from the actor's sample key, as in TorchRL
+    assert loss.tensor_keys.action == RENAMED_KEYS["action"] and loss._gaussian_plan is not None
+    loss.set_keys(state_action_value=RENAMED_KEYS["state_action_value"])
     assert loss._gaussian_plan is not None and loss._critic_plan is not None
 
 

@@ -3,7 +3,7 @@ import torch
 from torch.utils._python_dispatch import TorchDispatchMode
 
 from cc_torchrl.objectives import SD3_BETA, PairSoftUpdate, SD3Loss, SD3Policy, sd3_beta
-from tests.objectives.contract import LossContract, seeded
+from tests.objectives.contract import LossContract, passes, seeded
 from tests.objectives.helpers import (
     ACT_DIM,
     BATCH,
@@ -198,7 +198,7 @@ def test_generic_critic_scores_every_candidate_in_one_vmapped_call():
 
 def test_shapes():
     loss = make_sd3()
-    out = seeded(loss, make_batch())
+    out = seeded(passes, loss, make_batch())
     assert out["target_value"].shape == (2, BATCH)
     assert out["next_state_value"].shape == (2, BATCH)
     assert 1.0 <= float(out["effective_samples"]) <= loss.num_samples
