@@ -19,10 +19,11 @@ from tensordict.utils import NestedKey, unravel_key
 from torch import Tensor, nn
 from torchrl.data.tensor_specs import Bounded, Composite, TensorSpec
 from torchrl.objectives.common import LossModule
-from torchrl.objectives.utils import ValueEstimators, _vmap_func, dispatch_value_estimator, distance_loss
+from torchrl.objectives.utils import ValueEstimators, dispatch_value_estimator, distance_loss
 from torchrl.objectives.value import TD0Estimator
 
 from cc_torchrl.objectives import functional as F
+from cc_torchrl.objectives.engine import CriticEnsemble, DeterministicActor
 
 __all__ = ["ActorCriticLoss", "LOSS_FUNCTIONS", "REDUCTIONS"]
 
@@ -117,142 +118,6 @@ def reject_deprecated(owner: str, *, gamma=None, priority_key=None) -> None:
             f"{owner}: priority_key={priority_key!r} in the constructor is not supported (TorchRL deprecated "
             "it too); expected loss.set_keys(priority=...)."
         )
-
-
-#: ``(weight, bias, activation after it or None)`` of each layer of a plain MLP.
-Layers = tuple[tuple[Tensor, Tensor, nn.Module | None], ...]
-
-_PLAIN_ACTIVATIONS = (nn.ReLU, nn.Tanh, nn.ELU, nn.GELU, nn.SiLU, nn.LeakyReLU)
-
-
-def mlp_plan(module, *, scalar: bool = True) -> tuple[tuple[str, nn.Module | None], ...] | None:
-    """The layers of a module that is a plain TorchRL MLP, or ``None`` for any other module.
-
-    A plain MLP module is a :class:`~tensordict.nn.TensorDictModule` (or
-    :class:`~torchrl.modules.ValueOperator`) around a :class:`~torchrl.modules.MLP` made of
-    ``Linear`` layers and stateless activations, with one output (``scalar``: of size one).
-    Its forward pass is then ``cat(inputs) -> linear -> act -> ... -> linear``, which the
-    losses run directly on the stacked ensemble weights (one batched matmul per layer, no
-    ``vmap``, no module swapping). Returns ``((layer name, activation after it or None), ...)``.
-    """
-    from torchrl.modules import MLP, ValueOperator
-
-    if type(module) not in (TensorDictModule, ValueOperator) or type(module.module) is not MLP:
-        return None
-    mlp = module.module
-    if len(module.out_keys) != 1 or not isinstance(mlp.out_features, int) or (scalar and mlp.out_features != 1):
-        return None
-    return _mlp_layers(mlp)
-
-
-def tanh_actor_plan(actor, action_key: NestedKey):
-    """``(mlp plan, bounds key prefix)`` for ``TensorDictSequential(MLP module, TanhModule)``.
-
-    That is the deterministic actor of :func:`cc_torchrl.modules.make_deterministic_actor`;
-    the losses then run it on raw tensors. ``None`` for any other actor.
-    """
-    from tensordict.nn import TensorDictSequential
-    from torchrl.modules import TanhModule
-
-    if type(actor) is not TensorDictSequential or len(actor.module) != 2:
-        return None
-    body, head = actor.module
-    plan = mlp_plan(body, scalar=False)
-    if plan is None or type(head) is not TanhModule or head.clamp or not head.non_trivial:
-        return None
-    if list(head.in_keys) != list(body.out_keys) or list(head.out_keys) != [action_key]:
-        return None
-    key = action_key if isinstance(action_key, str) else "_".join(action_key)
-    return plan, key
-
-
-def _mlp_layers(mlp) -> tuple[tuple[str, nn.Module | None], ...] | None:
-    plan = []
-    for name, layer in mlp.named_children():
-        if type(layer) is nn.Linear:
-            plan.append([name, None])
-        elif type(layer) in _PLAIN_ACTIVATIONS and plan and plan[-1][1] is None:
-            plan[-1][1] = layer
-        else:
-            return None
-    if not plan or plan[-1][1] is not None:
-        return None
-    return tuple((name, act) for name, act in plan)
-
-
-def gaussian_actor_plan(actor, action_key: NestedKey):
-    """``(mlp plan, NormalParamExtractor, probabilistic module)`` for the SAC actor shape.
-
-    That is :func:`cc_torchrl.modules.make_tanh_normal_actor`'s ``ProbabilisticActor`` over
-    ``Sequential(MLP, NormalParamExtractor)`` writing ``loc`` and ``scale``; the loss then
-    computes ``loc`` and ``scale`` on raw tensors and builds the actor's own distribution
-    class from them. ``None`` for any other actor.
-    """
-    from tensordict.nn import NormalParamExtractor
-    from torchrl.modules import MLP, ProbabilisticActor
-
-    if type(actor) is not ProbabilisticActor or len(actor.module) != 2:
-        return None
-    body, prob = actor.module
-    seq = getattr(body, "module", None)
-    if type(body) is not TensorDictModule or type(seq) is not nn.Sequential or len(seq) != 2:
-        return None
-    mlp, extractor = seq
-    if type(mlp) is not MLP or type(extractor) is not NormalParamExtractor:
-        return None
-    plan = _mlp_layers(mlp)
-    keys = ["loc", "scale"]
-    if plan is None or list(body.out_keys) != keys or list(prob.in_keys) != keys:
-        return None
-    if list(prob.out_keys) != [action_key] or getattr(prob, "num_samples", None) is not None:
-        return None
-    return plan, extractor, prob
-
-
-def mlp_layers(params: TensorDictBase, plan, prefix: tuple[str, ...]) -> Layers:
-    """The ``(weight, bias, activation after it)`` of each layer of a :func:`mlp_plan`, read from ``params``."""
-    return tuple(
-        (params.get((*prefix, name, "weight")), params.get((*prefix, name, "bias")), act) for name, act in plan
-    )
-
-
-def mlp_forward(x: Tensor, layers: Layers, *, stacked: bool) -> Tensor:
-    """Run the :func:`mlp_layers` of a plain MLP on raw tensors.
-
-    ``x`` is ``[N, D]`` or, with ``stacked`` parameters (leading ensemble dimension ``E``),
-    ``[N, D]`` (every member on the same input) or ``[E, N, D]``; the output is ``[N, out]``
-    or ``[E, N, out]``.
-    """
-    for weight, bias, act in layers:
-        if stacked:
-            if x.dim() == 2:
-                x = x.expand(weight.shape[0], *x.shape)
-            x = torch.baddbmm(bias.unsqueeze(-2), x, weight.mT)
-        else:
-            x = torch.addmm(bias, x, weight.t())
-        if type(act) is nn.ReLU:
-            # in place: the matmul's output is not needed for its backward, and a fresh
-            # tensor per layer costs more than the ReLU on SD3's 2 x 2 x K x B candidates
-            x = torch.relu_(x)
-        elif act is not None:
-            x = act(x)
-    return x
-
-
-def cat_entries(tensordict: TensorDictBase, keys) -> Tensor:
-    """The entries under ``keys`` concatenated on the last dimension (a single entry as it is)."""
-    if len(keys) == 1:
-        return tensordict.get(keys[0])
-    return torch.cat([tensordict.get(key) for key in keys], -1)
-
-
-def _functional(module: TensorDictModule, in_dims: tuple, randomness: str, pseudo: bool):
-    """``vmap`` a tensordict module over a stack of parameters (and optionally inputs).
-
-    TorchRL's own wrapper; ``pseudo`` (the losses' ``deactivate_vmap``) runs a Python loop
-    over the members instead, for modules ``vmap`` cannot trace.
-    """
-    return _vmap_func(module, in_dims, randomness=randomness, pseudo_vmap=pseudo)
 
 
 class ActorCriticLoss(LossModule):
@@ -394,7 +259,7 @@ class ActorCriticLoss(LossModule):
         self.register_buffer("action_low", low.to(device))
         self.register_buffer("action_high", high.to(device))
         self._action_spec = action_spec
-        self._make_vmap()
+        self._build_engine()
 
     def _register_action_buffer(self, name: str, value: float | Tensor) -> None:
         """Register ``value`` (a scalar or one value per action dimension) as a buffer beside the bounds."""
@@ -411,59 +276,71 @@ class ActorCriticLoss(LossModule):
             return list(network)
         return network
 
-    def _make_plans(self) -> None:
-        """Recognise the module shapes that run on raw tensors (they depend on the keys)."""
-        self.__dict__.pop("_cache_tensors", None)
-        self._critic_plan = mlp_plan(self.critic)
-        self._critic_reads_action = self.tensor_keys.action in self.critic.in_keys
-        self._actor_plan = tanh_actor_plan(self.actor_network, self.tensor_keys.action)
-        self._gaussian_plan = gaussian_actor_plan(self.actor_network, self.tensor_keys.action)
+    # -- the evaluation engine (cc_torchrl.objectives.engine), kept as TorchRL cache entries ----
 
-    def _make_vmap(self) -> None:
-        self._make_plans()
-        randomness = self.vmap_randomness
-        critic = self.critic
-        pseudo = self.deactivate_vmap
-        self._critic_shared = _functional(critic, (None, 0), randomness, pseudo)
-        self._critic_paired = _functional(critic, (0, 0), randomness, pseudo)
-        if self.num_actor_nets is not None:
-            self._actor_shared = _functional(self.actor_network, (None, 0), randomness, pseudo)
+    def _cached(self, name: str, build):
+        """``build()``, kept under ``name`` in TorchRL's ``_cache`` (which ``_erase_cache`` drops).
 
-    def _tensors(self, params: TensorDictBase, what: str, build):
-        """``build(params)``: the raw tensors a fast path reads from ``params``, looked up once.
-
-        The tensors are the parameters themselves, which optimizers and target updaters move
-        in place (and values derived from constant buffers, such as the centre of the action
-        bounds), so the lookup is kept per parameter collection (``what`` names the use). The
-        cache is a TorchRL ``_cache`` entry: ``.to()`` and the like drop it, and so do
-        :meth:`load_state_dict` and a change of keys.
+        ``.to()`` and the like erase it (TorchRL's ``_apply``), and so do :meth:`load_state_dict`,
+        ``set_keys`` and ``set_vmap_randomness``; under ``torch.compile`` a missing entry is
+        built without being kept.
         """
-        if torch.compiler.is_compiling():  # a traced graph holds the tensors itself
-            return build(params)
-        cache = self.__dict__.get("_cache_tensors")
-        if cache is None:
-            cache = self.__dict__["_cache_tensors"] = {}
-        key = (id(params), what)
-        hit = cache.get(key)
-        if hit is not None and hit[0] is params:  # the entry holds params, so its id is not reused
-            return hit[1]
-        if len(cache) >= 32:  # collections made afresh on every call would otherwise pile up
-            cache.clear()
-        value = build(params)
-        cache[key] = (params, value)
+        cache = self.__dict__.get("_cache")
+        if cache is not None and name in cache:
+            return cache[name]
+        value = build()
+        if not torch.compiler.is_compiling():
+            self.__dict__.setdefault("_cache", {})[name] = value
         return value
 
-    def _critic_layers(self, params: TensorDictBase):
-        return self._tensors(params, "critic", lambda p: mlp_layers(p, self._critic_plan, ("module",)))
+    @property
+    def critic_engine(self) -> CriticEnsemble:
+        """The critics, as :class:`~cc_torchrl.objectives.engine.CriticEnsemble` runs them."""
+        return self._cached(
+            "critic_engine",
+            lambda: CriticEnsemble(
+                self.critic,
+                action_key=self.tensor_keys.action,
+                value_key=self.tensor_keys.state_action_value,
+                stacked=self.stacked_critic,
+                randomness=self.vmap_randomness,
+                pseudo_vmap=self.deactivate_vmap,
+            ),
+        )
+
+    @property
+    def actor_engine(self) -> DeterministicActor:
+        """The actor, as :class:`~cc_torchrl.objectives.engine.DeterministicActor` runs it."""
+        return self._cached(
+            "actor_engine",
+            lambda: DeterministicActor(
+                self.actor_network,
+                action_key=self.tensor_keys.action,
+                stacked=self.num_actor_nets is not None,
+                randomness=self.vmap_randomness,
+                pseudo_vmap=self.deactivate_vmap,
+            ),
+        )
+
+    def _erase_cache(self) -> None:
+        """TorchRL's: drop every cache entry; also count it, for the updaters that hold the tensors."""
+        super()._erase_cache()
+        self.__dict__["_tensor_generation"] = self.__dict__.get("_tensor_generation", 0) + 1
+
+    def _build_engine(self) -> None:
+        """Drop the engine (and every other cache entry) and build it anew for the current keys."""
+        self._erase_cache()
+        self.critic_engine  # noqa: B018 (built now, so that compiled code finds it)
+        self.actor_engine  # noqa: B018
 
     def load_state_dict(self, state_dict, *args, **kwargs):  # noqa: D102 (nn.Module's)
         out = super().load_state_dict(state_dict, *args, **kwargs)
-        self._erase_cache()  # ``assign=True`` replaces the tensors the fast paths hold
+        self._build_engine()  # ``assign=True`` replaces the tensors the fast paths hold
         return out
 
     def set_vmap_randomness(self, value) -> None:  # noqa: D102 (documented in TorchRL)
         super().set_vmap_randomness(value)
-        self._make_vmap()
+        self._build_engine()
 
     # -- access to the critic under its TorchRL name ---------------------------------------
 
@@ -482,16 +359,11 @@ class ActorCriticLoss(LossModule):
         """The critic parameters detached from autograd, for the actor's pass.
 
         They share storage with :attr:`critic_params`, so optimizer steps show through; the
-        view is made once (and dropped by ``.to()`` and the like, with TorchRL's caches).
+        view is made once, as a cache entry.
         """
-        if torch.compiler.is_compiling():
-            return self.critic_params.detach()
-        frozen = self.__dict__.get("_cache_frozen_critic_params")
-        if frozen is None:
-            # ``.data``, not ``.detach()``: a locked tensordict keeps its ``detach()`` result, which
-            # would outlive a ``.double()`` or ``.to(device)`` of the loss
-            frozen = self.__dict__["_cache_frozen_critic_params"] = self.critic_params.data
-        return frozen
+        # ``.data``, not ``.detach()``: a locked tensordict keeps its ``detach()`` result, which
+        # would outlive a ``.double()`` or ``.to(device)`` of the loss
+        return self._cached("frozen_critic_params", lambda: self.critic_params.data)
 
     @property
     def target_critic_params(self) -> TensorDictBase:
@@ -505,16 +377,14 @@ class ActorCriticLoss(LossModule):
 
     def _target_params(self, name: str) -> TensorDictBase:
         # TorchRL's ``target_<name>_params`` builds a fresh detached view on every access where
-        # the loss keeps no target copy; the view is kept, as a cache entry ``.to()`` drops
-        if torch.compiler.is_compiling():
-            return getattr(self, f"target_{name}_params")
-        key = f"_cache_target_{name}"
-        params = self.__dict__.get(key)
-        if params is None:
-            params = getattr(self, f"target_{name}_params")
-            if not getattr(params, "uninitialized_keys", None):
-                self.__dict__[key] = params
-        return params
+        # the loss keeps no target copy; the view is kept, as a cache entry
+        cache = self.__dict__.get("_cache")
+        if cache is not None and f"target_{name}_params" in cache:
+            return cache[f"target_{name}_params"]
+        params = getattr(self, f"target_{name}_params")
+        if getattr(params, "uninitialized_keys", None):  # lazy modules: nothing to keep yet
+            return params
+        return self._cached(f"target_{name}_params", lambda: params)
 
     # -- keys --------------------------------------------------------------------------------
 
@@ -522,8 +392,8 @@ class ActorCriticLoss(LossModule):
         if self._value_estimator is not None:
             self._value_estimator.set_keys(**self._value_estimator_keys())
         self._in_keys = None
-        if hasattr(self, "_critic_plan"):
-            self._make_plans()
+        if "_action_spec" in self.__dict__:  # constructed: the engine reads the keys
+            self._build_engine()
 
     def _value_estimator_keys(self) -> dict[str, NestedKey]:
         keys = self.tensor_keys
@@ -631,50 +501,6 @@ class ActorCriticLoss(LossModule):
         inputs = TensorDict(entries, batch_size=[*lead, *batch], device=next_value.device)
         return estimator.value_estimate(inputs).reshape(next_value.shape)
 
-    def _act(self, tensordict: TensorDictBase, params: TensorDictBase, *, stacked: bool = False) -> Tensor:
-        """The action of the actor with ``params`` on the actor's inputs of ``tensordict``.
-
-        With ``stacked`` parameters (SD3's two actors) the result has the actor dimension in
-        front: ``[P, *batch, A]``.
-        """
-        if self._actor_plan is not None:
-            layers, mid, half = self._tensors(params, "actor", self._actor_tensors)
-            x = cat_entries(tensordict, self.actor_network.in_keys)
-            flat = x.reshape(-1, x.shape[-1])
-            pre = mlp_forward(flat, layers, stacked=stacked)
-            action = torch.addcmul(mid, half, pre.tanh())  # low + (high - low) (tanh + 1) / 2
-            return action.reshape(*action.shape[:-2], *x.shape[:-1], action.shape[-1])
-        td = tensordict.select(*self.actor_network.in_keys, strict=False)
-        if stacked:
-            return self._actor_shared(td, params).get(self.tensor_keys.action)
-        with params.to_module(self.actor_network, preserve_module_state=False):
-            return self.actor_network(td).get(self.tensor_keys.action)
-
-    def _actor_tensors(self, params: TensorDictBase):
-        """The actor's layers and the centre and half-width of its bounds (stacked: ``[P, 1, A]``)."""
-        plan, key = self._actor_plan
-        low, high = params.get(("module", "1", f"{key}_low")), params.get(("module", "1", f"{key}_high"))
-        if low.dim() > 1:
-            low, high = low.unsqueeze(-2), high.unsqueeze(-2)
-        return mlp_layers(params, plan, ("module", "0", "module")), (high + low) / 2, (high - low) / 2
-
-    def _with_action(self, tensordict: TensorDictBase, action: Tensor, *, leading: int = 0) -> TensorDictBase:
-        """The critic's inputs from ``tensordict``, with ``action`` in place of the batch's.
-
-        ``action`` may carry ``leading`` dimensions in front of the batch (one per stacked
-        actor) and extra dimensions between the batch and the action dimension (SD3's
-        candidates); the other inputs are expanded to match, without copies.
-        """
-        action_key = self.tensor_keys.action
-        td = tensordict.select(*(k for k in self.critic.in_keys if k != action_key), strict=False)
-        batch = td.batch_size
-        lead = action.shape[:leading]
-        extra = action.shape[leading + len(batch) : -1]
-        if lead or extra:
-            td = td.reshape(*([1] * leading), *batch, *([1] * len(extra))).expand(*lead, *batch, *extra)
-        td.set(action_key, action)
-        return td
-
     def _next_inputs(self, tensordict: TensorDictBase) -> TensorDictBase:
         """The next-state entries the actor and critics read.
 
@@ -682,129 +508,6 @@ class ActorCriticLoss(LossModule):
         paths select their inputs into a new tensordict before they write.
         """
         return tensordict.get("next")
-
-    def _critic_input(self, tensordict: TensorDictBase, action: Tensor | None, leading: int) -> Tensor:
-        """The critic's inputs concatenated (the plain-MLP path), ``action`` in place of the batch's.
-
-        The other inputs are broadcast to ``action``'s leading and extra dimensions, as in
-        :meth:`_with_action`; the concatenation is the one copy.
-        """
-        keys = self.critic.in_keys
-        if action is None:
-            return cat_entries(tensordict, keys)
-        action_key, batch, shape = self.tensor_keys.action, tensordict.batch_size, action.shape[:-1]
-        parts = []
-        for key in keys:
-            if key == action_key:
-                parts.append(action)
-                continue
-            value = tensordict.get(key)
-            if value.shape[:-1] != shape:
-                extra = len(shape) - leading - len(batch)
-                value = value.reshape(*([1] * leading), *batch, *([1] * extra), value.shape[-1])
-                value = value.expand(*shape, value.shape[-1])
-            parts.append(value)
-        return torch.cat(parts, -1)
-
-    def _q_values(
-        self,
-        tensordict: TensorDictBase,
-        params: TensorDictBase,
-        *,
-        paired: bool = False,
-        action: Tensor | None = None,
-        leading: int = 0,
-        detach: bool = False,
-    ) -> Tensor:
-        """Q values of the critic ensemble, ``[E, *batch]``.
-
-        With ``paired=False`` every critic scores the same input; with ``paired=True`` the
-        input carries the ensemble dimension in front and critic ``e`` scores slice ``e``.
-        With ``action``, the critics score it in place of the batch's action (see
-        :meth:`_with_action` for ``leading``). With ``detach``, the inputs are cut from any
-        graph they carry (the critic loss trains the critics only, even when the batch's
-        action came from the actor).
-        """
-        if self._critic_plan is not None:
-            if action is not None and not paired and self.stacked_critic and self._critic_reads_action:
-                extra = action.dim() - 1 - leading - len(tensordict.batch_size)
-                if extra > 0:  # SD3's candidates: many actions per state
-                    return self._mlp_q_values_per_state(tensordict, action, params, leading, extra)
-            x = self._critic_input(tensordict, action, leading)
-            return self._mlp_q_values(x.detach() if detach else x, params, paired=paired)
-        if action is not None:
-            tensordict = self._with_action(tensordict, action, leading=leading)
-        td = tensordict.select(*self.critic.in_keys, strict=False)
-        if detach:
-            td = td.detach()
-        if not self.stacked_critic:
-            return self._critic_member_values(td, params).unsqueeze(0)
-        call = self._critic_paired if paired else self._critic_shared
-        return call(td, params).get(self.tensor_keys.state_action_value).squeeze(-1)
-
-    def _mlp_q_values(self, x: Tensor, params: TensorDictBase, *, paired: bool) -> Tensor:
-        """:meth:`_q_values` for a plain MLP critic (:func:`mlp_plan`) on its input ``x``: batched matmuls."""
-        if not self.stacked_critic:
-            flat = x.reshape(-1, x.shape[-1])
-            return mlp_forward(flat, self._critic_layers(params), stacked=False).reshape(1, *x.shape[:-1])
-        lead = x.shape[1:-1] if paired else x.shape[:-1]
-        x = x.reshape(x.shape[0], -1, x.shape[-1]) if paired else x.reshape(-1, x.shape[-1])
-        return mlp_forward(x, self._critic_layers(params), stacked=True).reshape(-1, *lead)
-
-    def _mlp_q_values_per_state(
-        self, tensordict: TensorDictBase, action: Tensor, params: TensorDictBase, leading: int, extra: int
-    ) -> Tensor:
-        """:meth:`_q_values` of many actions per state, the state part of the first layer once per state.
-
-        ``W [s, a] + b = (W_s s + b) + W_a a``: the state part is computed for the batch and
-        broadcast over the ``leading`` and ``extra`` dimensions of ``action``, so the first
-        layer's matmul is only as wide as the action, not the whole input.
-        """
-        layers = self._critic_layers(params)
-        (weight, bias, act), rest = layers[0], layers[1:]
-        action_key, batch = self.tensor_keys.action, tensordict.batch_size
-        states, columns, offset = [], None, 0
-        for key in self.critic.in_keys:
-            if key == action_key:
-                columns = slice(offset, offset + action.shape[-1])
-                offset += action.shape[-1]
-                continue
-            value = tensordict.get(key)
-            states.append(value.reshape(-1, value.shape[-1]))
-            offset += value.shape[-1]
-        w_action = weight[..., columns]
-        w_state = torch.cat([weight[..., : columns.start], weight[..., columns.stop :]], -1)
-        state = torch.cat(states, -1) if len(states) > 1 else states[0]
-        members, width = weight.shape[0], weight.shape[1]
-        state_part = torch.baddbmm(bias.unsqueeze(-2), state.expand(members, *state.shape), w_state.mT)
-        flat = action.reshape(-1, action.shape[-1]).expand(members, -1, -1)
-        x = torch.bmm(flat, w_action.mT).view(members, *action.shape[:-1], width)
-        x = x.add_(state_part.view(members, *([1] * leading), *batch, *([1] * extra), width))
-        if type(act) is nn.ReLU:
-            x = torch.relu_(x)
-        elif act is not None:
-            x = act(x)
-        out = mlp_forward(x.view(members, -1, width), rest, stacked=True)
-        return out.reshape(members, *action.shape[:-1])
-
-    def _critic_member_values(
-        self, tensordict: TensorDictBase, params: TensorDictBase, member: int = 0, *, action: Tensor | None = None
-    ) -> Tensor:
-        """Q values of one ensemble member, ``[*batch]`` (``action`` as in :meth:`_q_values`)."""
-        if self._critic_plan is not None:
-            layers = self._critic_layers(params)
-            if self.stacked_critic:
-                layers = tuple((weight[member], bias[member], act) for weight, bias, act in layers)
-            x = self._critic_input(tensordict, action, 0)
-            out = mlp_forward(x.reshape(-1, x.shape[-1]), layers, stacked=False)
-            return out.reshape(x.shape[:-1])
-        if action is not None:
-            tensordict = self._with_action(tensordict, action)
-        if self.stacked_critic:
-            params = params[member]
-        td = tensordict.select(*self.critic.in_keys, strict=False)
-        with params.to_module(self.critic, preserve_module_state=False):
-            return self.critic(td).get(self.tensor_keys.state_action_value).squeeze(-1)
 
     def _critic_loss(
         self, tensordict: TensorDictBase, pred: Tensor, target: Tensor
@@ -834,7 +537,7 @@ class ActorCriticLoss(LossModule):
     @staticmethod
     @torch.no_grad()
     def _critic_diagnostics(pred: Tensor, target: Tensor, td_error: Tensor) -> dict[str, Tensor]:
-        """Detached summaries of the critic ensemble (DESIGN.md section 4)."""
+        """Detached summaries of the critic ensemble (the docs' "Diagnostics" of each algorithm)."""
         pred = pred.detach()
         q_min, q_max = torch.aminmax(pred)
         out = {

@@ -126,8 +126,8 @@ class DDPGLoss(ActorCriticLoss):
         Returns:
             ``(loss, metadata)``; metadata holds ``state_action_value_actor``.
         """
-        action = self._act(tensordict, self.actor_network_params)
-        q = self._q_values(tensordict, self.frozen_critic_params, action=action)[0]
+        action = self.actor_engine.act(tensordict, self.actor_network_params)
+        q = self.critic_engine.q(tensordict, self.frozen_critic_params, action=action)[0]
         loss = self._reduce(-q, tensordict)
         return loss, {"state_action_value_actor": q.detach().mean()}
 
@@ -142,10 +142,10 @@ class DDPGLoss(ActorCriticLoss):
         """
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
-            next_action = self._act(next_td, self.target_actor_params)
-            next_value = self._q_values(next_td, self.target_critic_params, action=next_action)[0]
+            next_action = self.actor_engine.act(next_td, self.target_actor_params)
+            next_value = self.critic_engine.q(next_td, self.target_critic_params, action=next_action)[0]
             target = self._bellman_target(tensordict, next_value)
-        pred = self._q_values(tensordict, self.critic_params, detach=True)
+        pred = self.critic_engine.q(tensordict, self.critic_params, detach=True)
         loss, td_error = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(pred_value=pred[0].detach(), target_value=target, next_state_value=next_value)

@@ -14,15 +14,14 @@ from tensordict.nn import (
     TensorDictModule,
     composite_lp_aggregate,
     dispatch,
-    set_composite_lp_aggregate,
 )
 from tensordict.utils import NestedKey
 from torch import Tensor
 from torchrl.data.tensor_specs import Composite, TensorSpec
-from torchrl.modules.distributions.utils import rsample_and_log_prob
 
 from cc_torchrl.objectives import functional as F
-from cc_torchrl.objectives.common import ActorCriticLoss, cat_entries, mlp_forward, mlp_layers, reject_deprecated
+from cc_torchrl.objectives.common import ActorCriticLoss, reject_deprecated
+from cc_torchrl.objectives.engine import StochasticActor
 
 #: What ``forward`` does with the scalar entries (``alpha``, ``entropy``) under ``reduction="none"``.
 SCALAR_OUTPUT_MODES = ("exclude", "non_tensor")
@@ -35,27 +34,6 @@ def _spec_numel(spec: TensorSpec, container_shape: torch.Size) -> int:
     return spec.shape[len(container_shape) :].numel()
 
 __all__ = ["SACLoss"]
-
-
-def _tanh_normal_bounds(prob, device) -> tuple | None:
-    """``(mid, half)`` for :func:`~cc_torchrl.objectives.functional.tanh_normal_rsample`.
-
-    ``(None, None)`` for bounds of +-1; ``None`` where the actor's distribution is not a
-    :class:`~torchrl.modules.TanhNormal` with default options (it is then built as usual).
-    """
-    from torchrl.modules import TanhNormal
-
-    kwargs = dict(prob.distribution_kwargs)
-    low, high = kwargs.pop("low", -1.0), kwargs.pop("high", 1.0)
-    defaults = {"safe_tanh": True, "tanh_loc": False, "event_dims": None}
-    if prob.distribution_class is not TanhNormal or any(kwargs.get(k, v) != v for k, v in defaults.items()):
-        return None
-    if set(kwargs) - set(defaults) - {"upscale"}:
-        return None
-    low, high = torch.as_tensor(low, device=device), torch.as_tensor(high, device=device)
-    if bool((low == -1).all()) and bool((high == 1).all()):
-        return None, None
-    return (high + low) / 2, (high - low) / 2
 
 
 class SACLoss(ActorCriticLoss):
@@ -313,33 +291,15 @@ class SACLoss(ActorCriticLoss):
 
     _alpha = alpha  # TorchRL's name
 
-    def _sample(self, tensordict: TensorDictBase, params) -> tuple[Tensor, Tensor, Tensor | None]:
-        """Reparameterized action, its log-probability and the policy's scale (if exposed)."""
-        if self._gaussian_plan is not None:
-            plan, extractor, prob = self._gaussian_plan
-            layers = self._tensors(params, "actor", lambda p: mlp_layers(p, plan, ("module", "0", "module", "0")))
-            x = cat_entries(tensordict, self.actor_network.in_keys)
-            flat = x.dim() != 2
-            out = mlp_forward(x.reshape(-1, x.shape[-1]) if flat else x, layers, stacked=False)
-            loc, raw = out.chunk(2, -1)  # NormalParamExtractor's own steps, without its call
-            scale = extractor.scale_mapping(raw)
-            if self._clamp_scale:
-                scale = scale.clamp_min(extractor.scale_lb)
-            if flat:
-                loc, scale = (t.reshape(*x.shape[:-1], t.shape[-1]) for t in (loc, scale))
-            if self._tanh_normal:
-                bounds = () if self._tanh_mid is None else (self._tanh_mid, self._tanh_half)
-                action, log_prob = F.tanh_normal_rsample(loc, scale, *bounds)
-            else:
-                dist = prob.distribution_class(loc=loc, scale=scale, **prob.distribution_kwargs)
-                action, log_prob = rsample_and_log_prob(dist)
-            return action, log_prob, scale
-        td = tensordict.select(*self.actor_network.in_keys, strict=False)
-        with params.to_module(self.actor_network, preserve_module_state=False):
-            dist = self.actor_network.get_dist(td)
-        with set_composite_lp_aggregate(True):  # one log-probability over a composite's heads
-            action, log_prob = rsample_and_log_prob(dist)
-        return action, log_prob, getattr(dist, "scale", None)
+    @property
+    def actor_engine(self) -> StochasticActor:
+        """The actor, as :class:`~cc_torchrl.objectives.engine.StochasticActor` samples it."""
+        params = self.actor_network_params
+        ref = next(iter(params.values(True, True)))
+        return self._cached(
+            "actor_engine",
+            lambda: StochasticActor(self.actor_network, action_key=self.tensor_keys.action, device=ref.device, dtype=ref.dtype),
+        )
 
     def _mask_done(self, tensordict: TensorDictBase, action, log_prob: Tensor):
         """``skip_done_states``: zero action and log-probability where ``("next", done)`` is set."""
@@ -354,25 +314,6 @@ class SACLoss(ActorCriticLoss):
             action = action * keep.reshape(*keep.shape, *([1] * (action.dim() - keep.dim())))
         return action, log_prob * keep
 
-    def _make_plans(self) -> None:
-        super()._make_plans()
-        bounds = None
-        if self._gaussian_plan is not None:
-            bounds = _tanh_normal_bounds(self._gaussian_plan[2], self.action_low.device)
-        self._tanh_normal = bounds is not None
-        self._clamp_scale = True
-        if self._gaussian_plan is not None:
-            from tensordict.nn.utils import biased_softplus
-
-            extractor = self._gaussian_plan[1]
-            mapping = extractor.scale_mapping
-            # softplus(x + b) + m >= m: the extractor's clamp at scale_lb <= m changes nothing
-            self._clamp_scale = not (type(mapping) is biased_softplus and mapping.min_val >= extractor.scale_lb)
-        mid, half = bounds if bounds is not None else (None, None)
-        # not persistent: derived from the actor's own distribution arguments, moved by .to()
-        self.register_buffer("_tanh_mid", mid, persistent=False)
-        self.register_buffer("_tanh_half", half, persistent=False)
-
     def actor_loss(self, tensordict: TensorDictBase) -> tuple[Tensor, dict[str, Tensor]]:
         """``alpha log pi(a~|s) - min_i Q_i(s, a~)``, the critics and alpha held fixed.
 
@@ -380,8 +321,8 @@ class SACLoss(ActorCriticLoss):
             ``(loss, metadata)``; metadata holds ``log_prob`` (per sample, detached),
             ``entropy`` and ``log_std_mean``.
         """
-        action, log_prob, scale = self._sample(tensordict, self.actor_network_params)
-        q = self._q_values(tensordict, self.frozen_critic_params, action=action)
+        action, log_prob, scale = self.actor_engine.sample(tensordict, self.actor_network_params)
+        q = self.critic_engine.q(tensordict, self.frozen_critic_params, action=action)
         loss = self._reduce(self.alpha * log_prob - q.amin(0), tensordict)
         metadata = {"log_prob": log_prob.detach(), "entropy": -log_prob.detach().mean()}
         if scale is not None:
@@ -399,13 +340,13 @@ class SACLoss(ActorCriticLoss):
         """
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
-            next_action, next_log_prob, _ = self._sample(next_td, self.target_actor_params)
+            next_action, next_log_prob, _ = self.actor_engine.sample(next_td, self.target_actor_params)
             if self.skip_done_states:
                 next_action, next_log_prob = self._mask_done(tensordict, next_action, next_log_prob)
-            next_q = self._q_values(next_td, self.target_critic_params, action=next_action)
+            next_q = self.critic_engine.q(next_td, self.target_critic_params, action=next_action)
             next_value = F.sac_soft_value(next_q.amin(0), next_log_prob, self.alpha)
             target = self._bellman_target(tensordict, next_value)
-        pred = self._q_values(tensordict, self.critic_params, detach=True)
+        pred = self.critic_engine.q(tensordict, self.critic_params, detach=True)
         loss, td_error = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(target_value=target, next_state_value=next_value)

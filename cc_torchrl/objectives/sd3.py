@@ -207,7 +207,7 @@ class SD3Loss(ActorCriticLoss):
     def actions(self, tensordict: TensorDictBase, *, target: bool = False, pair: int | None = None) -> Tensor:
         """Both actors' actions, ``[P, *batch, A]`` (``P = 2``, or 1 with ``pair``)."""
         params = self.target_actor_params if target else self.actor_network_params
-        return self._act(tensordict, self._pairs(params, pair), stacked=True)
+        return self.actor_engine.act(tensordict, self._pairs(params, pair))
 
     def actor_loss(self, tensordict: TensorDictBase, pair: int | None = None) -> tuple[Tensor, dict[str, Tensor]]:
         """``-sum_i Q_i(s, pi_i(s))``: each actor against its own critic, the critics fixed.
@@ -221,7 +221,7 @@ class SD3Loss(ActorCriticLoss):
         """
         action = self.actions(tensordict, pair=pair)
         critic = self._pairs(self.frozen_critic_params, pair)
-        q = self._q_values(tensordict, critic, paired=True, action=action, leading=1)
+        q = self.critic_engine.q(tensordict, critic, paired=True, action=action, leading=1)
         loss = self._reduce(-q.sum(0), tensordict)
         return loss, {"state_action_value_actor": q.detach().mean()}
 
@@ -245,13 +245,13 @@ class SD3Loss(ActorCriticLoss):
                 mu, self.num_samples, self.policy_noise, self.noise_clip, self.action_low, self.action_high
             )  # [P, *B, K, A]
             # one call: both target critics score every pair's K candidates -> [2, P, *B, K]
-            scores = self._q_values(next_td, self.target_critic_params, action=candidates, leading=1)
+            scores = self.critic_engine.q(next_td, self.target_critic_params, action=candidates, leading=1)
             q = scores.amin(0)
             log_density = F.gaussian_log_density(noise, self.policy_noise) if self.importance_sampling else None
             weights = F.softmax_weights(q, self.beta, log_density)
             next_value = (weights * q).sum(-1)  # [P, *B]
             target = self._bellman_target(tensordict, next_value)
-        pred = self._q_values(tensordict, self._pairs(self.critic_params, pair), detach=True)  # critic i on (s, a): [P, *B]
+        pred = self.critic_engine.q(tensordict, self._pairs(self.critic_params, pair), detach=True)  # critic i on (s, a): [P, *B]
         loss, td_error = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(
@@ -319,9 +319,9 @@ class SD3Policy(TensorDictModuleBase):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write the chosen action into ``tensordict``."""
         loss = self.loss
-        actions = loss._act(tensordict, self.actor_params, stacked=True)  # [2, *B, A]
+        actions = loss.actor_engine.act(tensordict, self.actor_params)  # [2, *B, A]
         critic = loss.frozen_critic_params if self.critic_params is loss.critic_params else self.critic_params.data
-        q = loss._q_values(tensordict, critic, paired=True, action=actions, leading=1)  # [2, *B]
+        q = loss.critic_engine.q(tensordict, critic, paired=True, action=actions, leading=1)  # [2, *B]
         take_first = (q[0] >= q[1]).unsqueeze(-1)
         tensordict.set(self.action_key, torch.where(take_first, actions[0], actions[1]))
         return tensordict

@@ -32,16 +32,22 @@ class ForeachSoftUpdate(SoftUpdate):
     """
 
     def _tensor_lists(self) -> tuple[list[Tensor], list[Tensor]]:
-        lists = self.__dict__.get("_tensor_lists_cache")
-        if lists is None:
-            sources, targets = [], []
-            for key, source in self._sources.items():
-                target = self._targets.get(f"target_{key}")
-                for leaf, value in source.items(True, True):
-                    sources.append(value)
-                    targets.append(target.get(leaf))
-            lists = self.__dict__["_tensor_lists_cache"] = (sources, targets)
-        return lists
+        # the loss counts the times its tensors may have been replaced (``.to()``,
+        # ``load_state_dict(assign=True)``: every erase of its caches); the lists follow
+        generation = self.loss_module.__dict__.get("_tensor_generation")
+        held = self.__dict__.get("_tensor_lists_cache")
+        if held is not None and held[0] == generation:
+            return held[1]
+        self.__dict__.pop("_sources_val", None)  # TorchRL's own views of the tensors, as stale
+        self.__dict__.pop("_targets_val", None)
+        sources, targets = [], []
+        for key, source in self._sources.items():
+            target = self._targets.get(f"target_{key}")
+            for leaf, value in source.items(True, True):
+                sources.append(value)
+                targets.append(target.get(leaf))
+        self.__dict__["_tensor_lists_cache"] = (generation, (sources, targets))
+        return sources, targets
 
     @torch.no_grad()
     def step(self) -> None:  # noqa: D102 (SoftUpdate.step)

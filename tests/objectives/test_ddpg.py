@@ -67,5 +67,5 @@ class TestDDPGLossGeneric(TestDDPGLoss):
 
     def make_loss(self, keys=DEFAULT_KEYS, **kwargs):
         loss = DDPGLoss(generic_deterministic_actor(keys), generic_critics(1, keys)[0], **kwargs)
-        assert loss._critic_plan is None and loss._actor_plan is None
+        assert not loss.critic_engine.fast and not loss.actor_engine.fast
         return loss

@@ -75,3 +75,41 @@ def test_dtype_and_device_moves_drop_the_held_tensors(pair, request):
     out = terms(loss, batch)
     assert all(value.dtype == torch.float64 for value in out.values())
     assert_same(out, terms(fresh, batch))
+
+
+def user_modules(name: str, seed: int = 0):
+    """The modules TorchRL's examples build: ``tanh`` of an MLP actor, ``ValueOperator(MLP)`` critics."""
+    from tensordict.nn import TensorDictModule
+    from torch import nn
+    from torchrl.modules import MLP, ValueOperator
+
+    from tests.objectives.helpers import ACT_DIM, OBS_DIM
+
+    torch.manual_seed(seed)
+    actor = TensorDictModule(
+        nn.Sequential(MLP(in_features=OBS_DIM, out_features=ACT_DIM, num_cells=[16, 16]), nn.Tanh()),
+        in_keys=["observation"], out_keys=["action"],
+    )
+    critic = ValueOperator(MLP(in_features=OBS_DIM + ACT_DIM, out_features=1, num_cells=[16, 16]),
+                           in_keys=["observation", "action"])
+    spec = {} if name == "ddpg" else {"bounds": (-1.0, 1.0)}
+    cls = {"ddpg": DDPGLoss, "td3": TD3Loss, "sd3": SD3Loss}[name]
+    extra = {"num_samples": 4} if name == "sd3" else {}
+    return cls(actor, critic, **spec, **extra)
+
+
+@pytest.mark.parametrize("name", ["ddpg", "td3", "sd3"])
+def test_the_modules_torchrl_users_write_take_the_fast_paths(name):
+    fast, generic = user_modules(name), user_modules(name)
+    assert fast.actor_engine.fast and fast.critic_engine.fast
+    generic.actor_engine.fast = generic.critic_engine.fast = False  # the module (vmap) paths
+    for loss in (fast, generic):
+        perturb = torch.Generator().manual_seed(3)
+        with torch.no_grad():
+            for p in loss.parameters():
+                p.add_(0.1 * torch.randn(p.shape, generator=perturb))
+    batch = make_batch(seed=2)
+    a, b = terms(fast, batch), terms(generic, batch)
+    assert a.keys() == b.keys()
+    for key in a:
+        torch.testing.assert_close(a[key], b[key], atol=1e-5, rtol=1e-5, msg=key)

@@ -35,7 +35,7 @@ class TestSACLoss(LossContract):
             kwargs.setdefault("scalar_output_mode", "exclude")
         loss = SACLoss(stochastic_actor(keys), critics(2, keys), action_spec=SPEC, **kwargs)
         if keys is DEFAULT_KEYS:
-            assert loss._critic_plan is not None and loss._gaussian_plan is not None
+            assert loss.critic_engine.fast and loss.actor_engine.fast
         return loss
 
     def reference(self, loss, td, seed):
@@ -155,7 +155,7 @@ class TestSACLossGeneric(TestSACLoss):
         if kwargs.get("reduction") == "none":
             kwargs.setdefault("scalar_output_mode", "exclude")
         loss = SACLoss(generic_stochastic_actor(keys), generic_critics(2, keys), action_spec=SPEC, **kwargs)
-        assert loss._critic_plan is None and loss._gaussian_plan is None
+        assert not loss.critic_engine.fast and not loss.actor_engine.fast
         return loss
 
 
@@ -164,9 +164,9 @@ def test_renamed_keys_keep_the_fast_paths():
 
     loss = SACLoss(stochastic_actor(RENAMED_KEYS), critics(2, RENAMED_KEYS), action_spec=SPEC)
     # the action key comes from the actor's sample key, as in TorchRL
-    assert loss.tensor_keys.action == RENAMED_KEYS["action"] and loss._gaussian_plan is not None
+    assert loss.tensor_keys.action == RENAMED_KEYS["action"] and loss.actor_engine.fast
     loss.set_keys(state_action_value=RENAMED_KEYS["state_action_value"])
-    assert loss._gaussian_plan is not None and loss._critic_plan is not None
+    assert loss.actor_engine.fast and loss.critic_engine.fast
 
 
 def test_an_extractor_whose_clamp_matters_matches_torchrl():
@@ -179,9 +179,9 @@ def test_an_extractor_whose_clamp_matters_matches_torchrl():
     qs = critics(2)
     ours = SACLoss(actor, qs, action_spec=SPEC, loss_function="l2", alpha_init=0.5)
     theirs = TorchRLSACLoss(actor, qs, action_spec=SPEC, loss_function="l2", alpha_init=0.5, num_qvalue_nets=2)
-    assert ours._gaussian_plan is not None and ours._clamp_scale
+    assert ours.actor_engine.fast and ours.actor_engine.clamp_scale
     td = make_batch()
     out, ref = seeded(ours, td.clone()), seeded(theirs, td.clone())
     for key in ("loss_actor", "loss_qvalue", "loss_alpha", "entropy"):
         torch.testing.assert_close(out[key], ref[key], atol=1e-6, rtol=1e-6)
-    assert not SACLoss(stochastic_actor(), critics(2), action_spec=SPEC)._clamp_scale  # the default: a no-op
+    assert not SACLoss(stochastic_actor(), critics(2), action_spec=SPEC).actor_engine.clamp_scale  # the default: a no-op

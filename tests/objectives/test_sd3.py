@@ -90,7 +90,7 @@ class TestSD3LossGeneric(TestSD3Loss):
         kwargs.setdefault("num_samples", 20)
         actors = [generic_deterministic_actor(keys, seed=0), generic_deterministic_actor(keys, seed=1)]
         loss = SD3Loss(actors, generic_critics(2, keys), action_spec=SPEC, **kwargs)
-        assert loss._critic_plan is None and loss._actor_plan is None
+        assert not loss.critic_engine.fast and not loss.actor_engine.fast
         return loss
 
 
@@ -154,10 +154,10 @@ class _MatmulCounter(TorchDispatchMode):
 @pytest.mark.parametrize("num_samples", [5, 50])
 def test_one_batched_critic_call_scores_every_candidate(num_samples):
     loss = make_sd3(num_samples=num_samples)
-    assert loss._critic_plan is not None, "the builders' critics take the batched-matmul path"
+    assert loss.critic_engine.fast, "the builders' critics take the batched-matmul path"
     with torch.no_grad(), _MatmulCounter() as counter:
         seeded(loss.value_loss, make_batch())
-    layers = len(loss._critic_plan)
+    layers = len(loss.critic_engine.plan)
     # target actors (both at once), the 2 x 2 x K target scores, Q_i(s, a): one matmul per
     # layer each, however many candidates and members, plus the state part of the scores'
     # first layer, computed once per state
@@ -173,18 +173,19 @@ def test_the_state_part_once_per_state_is_the_whole_first_layer(action_first):
     keys = ["action", "observation"] if action_first else ["observation", "action"]
     critic = ValueOperator(MLP(in_features=OBS_DIM + ACT_DIM, out_features=1, num_cells=[16, 16]), in_keys=keys)
     loss = SD3Loss(deterministic_actor(), critic, action_spec=SPEC, num_samples=7)
-    assert loss._critic_plan is not None
+    engine = loss.critic_engine
+    assert engine.fast
     td = make_batch()
     candidates = torch.randn(2, BATCH, 7, ACT_DIM)
-    per_state = loss._q_values(td, loss.critic_params, action=candidates, leading=1)
-    whole = loss._mlp_q_values(loss._critic_input(td, candidates, 1), loss.critic_params, paired=False)
+    per_state = engine.q(td, loss.critic_params, action=candidates, leading=1)
+    whole = engine._q_raw(engine._input(td, candidates, 1), loss.critic_params, paired=False)
     assert per_state.shape == (2, 2, BATCH, 7)
     torch.testing.assert_close(per_state, whole, atol=1e-5, rtol=1e-5)
 
 
 def test_generic_critic_scores_every_candidate_in_one_vmapped_call():
     loss = make_sd3(num_samples=50)
-    loss._critic_plan = None  # force the generic path, used for critics that are not plain MLPs
+    loss.critic_engine.fast = False  # force the generic path, used for critics that are not plain MLPs
     calls = []
     handle = loss.critic.module.register_forward_hook(lambda m, i, o: calls.append(i[0].shape))
     try:

@@ -36,3 +36,19 @@ def test_foreach_soft_update_keeps_torchrl_checks():
     loss = TD3Loss(deterministic_actor(), critics(2), action_spec=SPEC, delay_actor=False, delay_qvalue=False)
     with pytest.raises(RuntimeError, match="Did not find any target parameters"):
         ForeachSoftUpdate(loss, tau=0.1)
+
+
+def test_foreach_soft_update_follows_tensors_swapped_by_load_state_dict():
+    """``load_state_dict(assign=True)`` replaces the loss's tensors: the updater moves the new ones."""
+    loss = TD3Loss(deterministic_actor(), critics(2), action_spec=SPEC)
+    other = TD3Loss(deterministic_actor(seed=5), critics(2, seed=6), action_spec=SPEC)
+    updater = ForeachSoftUpdate(loss, tau=0.5)
+    updater.step()  # the tensor lists are gathered now
+    loss.load_state_dict(other.state_dict(), assign=True)
+    target = loss.target_qvalue_network_params["module", "0", "weight"]
+    source = loss.qvalue_network_params["module", "0", "weight"]
+    with torch.no_grad():
+        source.add_(1.0)
+    expected = target + 0.5 * (source - target)
+    updater.step()
+    torch.testing.assert_close(loss.target_qvalue_network_params["module", "0", "weight"], expected)

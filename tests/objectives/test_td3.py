@@ -173,5 +173,5 @@ class TestTD3LossGeneric(TestTD3Loss):
     def make_loss(self, keys=DEFAULT_KEYS, **kwargs):
         kwargs.setdefault("policy_noise", 0.4)
         loss = TD3Loss(generic_deterministic_actor(keys), generic_critics(2, keys), action_spec=SPEC, **kwargs)
-        assert loss._critic_plan is None and loss._actor_plan is None
+        assert not loss.critic_engine.fast and not loss.actor_engine.fast
         return loss
