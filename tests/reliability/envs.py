@@ -118,6 +118,6 @@ gym.register(INT_OBSERVATION, entry_point=IntObservationEnv, max_episode_steps=5
 gym.register(IMAGE_OBSERVATION, entry_point=ImageObservationEnv, max_episode_steps=50)
 gym.register(MATRIX_ACTION, entry_point=MatrixActionEnv, max_episode_steps=50)
 gym.register(STEP_RAISES, entry_point=CrashingEnv, max_episode_steps=50, kwargs={"crash_step": 230})
-gym.register(RESET_RAISES, entry_point=CrashingEnv, max_episode_steps=50, kwargs={"crash_reset": 6})
+gym.register(RESET_RAISES, entry_point=CrashingEnv, max_episode_steps=50, kwargs={"crash_reset": 8})
 gym.register(NAN_REWARD, entry_point=NaNRewardEnv, max_episode_steps=50)
 gym.register(UNBOUNDED_ACTION, entry_point=UnboundedActionEnv, max_episode_steps=50)
