@@ -3,15 +3,24 @@
 Fills the buffer ``cc-train`` builds (``make_replay_buffer``, the keys the loop stores) with
 HalfCheetah-v5-shaped transitions and compares the storage's bytes with the bytes of the
 transition fields themselves (observation, next observation, action, reward and the three
-flags). Run from the repository root::
+flags). With ``--checkpoint`` it measures instead the replay part of a checkpoint: TorchRL's
+``dumps`` (the whole preallocated capacity: what checkpoints held before) against
+:func:`~cc_torchrl.trainers.checkpoint.save_checkpoint` (the transitions held), for the default
+Pendulum run (8,000 frames) and a long one, in the default 1M-transition buffer. Run from the
+repository root::
 
     python -m benchmarks.replay_memory                    # 1M transitions, uniform and prioritized
+    python -m benchmarks.replay_memory --checkpoint       # checkpoint bytes, short and long runs
 """
 
 from __future__ import annotations
 
 import argparse
 import resource
+import shutil
+import tempfile
+import time
+from pathlib import Path
 
 import torch
 from tensordict import TensorDict
@@ -45,11 +54,54 @@ def raw_bytes_per_transition() -> int:
     return sum(t.numel() * t.element_size() for t in one.values(True, True))
 
 
+def _bytes(path: Path) -> int:
+    return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+
+
+def checkpoint_sizes(capacity: int, runs: dict[str, int], obs_dim: int, act_dim: int) -> list[dict]:
+    """Replay bytes on disk of TorchRL's ``dumps`` and of ``save_checkpoint``, per run length."""
+    from cc_torchrl.trainers.checkpoint import save_checkpoint
+
+    global OBS_DIM, ACT_DIM
+    OBS_DIM, ACT_DIM = obs_dim, act_dim
+    rows = []
+    for name, frames in runs.items():
+        for kind in ("uniform", "prioritized"):
+            buffer = make_replay_buffer(kind, size=capacity, batch_size=256, seed=0)
+            for start in range(0, frames, 100_000):
+                buffer.extend(chunk(min(100_000, frames - start)))
+            root = Path(tempfile.mkdtemp())
+            try:
+                t0 = time.perf_counter()
+                buffer.dumps(root / "dumps")
+                t_dumps = time.perf_counter() - t0
+                t0 = time.perf_counter()
+                path = save_checkpoint(root / "run", frames, {"frames": frames}, buffer)
+                t_ckpt = time.perf_counter() - t0
+                before, after = _bytes(root / "dumps"), _bytes(path / "replay")
+            finally:
+                shutil.rmtree(root, ignore_errors=True)
+            rows.append({"run": name, "frames": frames, "kind": kind, "capacity": capacity,
+                         "dumps_MB": before / 1e6, "checkpoint_MB": after / 1e6,
+                         "dumps_s": t_dumps, "checkpoint_s": t_ckpt})
+            print(f"{name:<6} {frames:>8} frames {kind:<12} TorchRL dumps {before / 1e6:9.2f} MB ({t_dumps:.1f} s)"
+                  f"  ->  checkpoint replay {after / 1e6:9.3f} MB ({t_ckpt:.1f} s)")
+            del buffer
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=1_000_000)
     parser.add_argument("--json", default=None)
+    parser.add_argument("--checkpoint", action="store_true", help="measure checkpoint bytes instead")
+    parser.add_argument("--short", type=int, default=8_000, help="frames of the short run (--checkpoint)")
+    parser.add_argument("--long", type=int, default=200_000, help="frames of the long run (--checkpoint)")
     args = parser.parse_args()
+    if args.checkpoint:  # Pendulum-v1: 3 observation dimensions, 1 action
+        rows = checkpoint_sizes(args.size, {"short": args.short, "long": args.long}, obs_dim=3, act_dim=1)
+        _report.write_results(args.json, rows)
+        return
     raw = raw_bytes_per_transition() * args.size
     rows = []
     for kind in ("uniform", "prioritized"):
