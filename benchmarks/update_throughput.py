@@ -7,6 +7,15 @@ own loss module given the same networks, driven the way TorchRL's reference scri
 on every step for both. SD3 has no TorchRL counterpart; its baseline is a plain-PyTorch port of
 the authors' update (``SD3Reference`` below).
 
+Two module shapes are timed. ``builders``: the networks of :mod:`cc_torchrl.modules`, driven
+by the pipeline's ``UpdateStep``; the same loss with its networks hidden from the raw-tensor
+path ("generic": the module path TorchRL's losses take) shows what the fast paths pay.
+``user``: the modules TorchRL's examples write -- ``TensorDictModule(nn.Sequential(MLP,
+nn.Tanh()))`` actors, ``ValueOperator(MLP)`` critics, a ``ProbabilisticActor`` over
+``Sequential(MLP, NormalParamExtractor)`` -- driven through ``forward`` with one plain
+``torch.optim.Adam``, as a TorchRL user drives a loss; SD3's baseline there is a naive plain
+PyTorch SD3 update on the same sizes (256-256, batch 256, K=50).
+
 Rounds of the contenders alternate in one process and the reported figure is the median of
 the per-round ratios, so slow drifts of the machine cancel out. FLOPs per update come from
 ``torch.utils.flop_counter`` and are compared with the measured matmul peak.
@@ -17,6 +26,7 @@ Run from the repository root::
     python -m benchmarks.update_throughput --losses sac --rounds 9 --json out.json
     python -m benchmarks.update_throughput --rounds 9 --markdown benchmarks/results/update_throughput.md
     python -m benchmarks.update_throughput --plain --compile   # also hand-written plain PyTorch, compiled
+    python -m benchmarks.update_throughput --shapes user        # the modules TorchRL users write
 """
 
 from __future__ import annotations
@@ -33,7 +43,9 @@ import torch
 import torch.nn.functional as F
 from tensordict import TensorDict
 from torch import nn
+from tensordict.nn import NormalParamExtractor, TensorDictModule
 from torchrl.data import Bounded
+from torchrl.modules import MLP, ProbabilisticActor, TanhNormal, ValueOperator
 from torchrl.objectives import DDPGLoss as TorchRLDDPG
 from torchrl.objectives import SACLoss as TorchRLSAC
 from torchrl.objectives import SoftUpdate
@@ -48,8 +60,11 @@ from cc_torchrl.trainers.update import UpdateStep
 
 # HalfCheetah-v5
 OBS_DIM, ACT_DIM = 17, 6
-#: The speed targets: cc_torchrl against the baseline, eager.
-TARGETS = {"ddpg": 1.4, "td3": 1.6, "sac": 1.6, "sd3": 1.3}
+#: The speed targets: cc_torchrl against the baseline, eager, per module shape.
+TARGETS = {
+    "builders": {"ddpg": 1.4, "td3": 1.6, "sac": 1.6, "sd3": 1.3},
+    "user": {"ddpg": 1.3, "td3": 1.3, "sac": 1.3, "sd3": 1.0},
+}
 OPTIM = {"lr": 3e-4, "actor_lr": None, "critic_lr": None, "alpha_lr": None, "critic_weight_decay": 0.0}
 
 
@@ -89,9 +104,93 @@ def networks(name: str, hidden):
     return actor, critics
 
 
-def ours(name: str, hidden, batch: TensorDict, compile: bool = False):
-    """cc_torchrl: the loss, the pipeline's optimizers, target updater and UpdateStep (actor every step)."""
+class _OpaqueMLP(MLP):
+    """An ``MLP`` of another type: the losses do not recognise it, and run it as a module."""
+
+
+def opaque(module):
+    """``module`` with its MLPs hidden from the raw-tensor path (the generic, module path)."""
+    for sub in module.modules():
+        if type(sub) is MLP:
+            sub.__class__ = _OpaqueMLP
+    return module
+
+
+def user_networks(name: str, hidden):
+    """The actor and critics as TorchRL's examples write them."""
+    if name == "sac":
+        body = TensorDictModule(
+            nn.Sequential(MLP(in_features=OBS_DIM, out_features=2 * ACT_DIM, num_cells=list(hidden),
+                              activation_class=nn.ReLU),
+                          NormalParamExtractor()),
+            in_keys=["observation"], out_keys=["loc", "scale"],
+        )
+        actor = ProbabilisticActor(body, in_keys=["loc", "scale"], spec=SPEC, distribution_class=TanhNormal,
+                                   distribution_kwargs={"low": SPEC.space.low, "high": SPEC.space.high},
+                                   return_log_prob=False)
+    else:
+        actor = TensorDictModule(
+            nn.Sequential(MLP(in_features=OBS_DIM, out_features=ACT_DIM, num_cells=list(hidden), activation_class=nn.ReLU),
+                          nn.Tanh()),
+            in_keys=["observation"], out_keys=["action"],
+        )
+    critics = [ValueOperator(MLP(in_features=OBS_DIM + ACT_DIM, out_features=1, num_cells=list(hidden),
+                                 activation_class=nn.ReLU),
+                             in_keys=["observation", "action"]) for _ in range(1 if name == "ddpg" else 2)]
+    return actor, critics
+
+
+LOSS_KEYS = {"ddpg": ("loss_actor", "loss_value"), "td3": ("loss_actor", "loss_qvalue"),
+             "sac": ("loss_actor", "loss_qvalue", "loss_alpha"), "sd3": ("loss_actor", "loss_qvalue")}
+
+
+def through_forward(loss, name: str, batch: TensorDict):
+    """One ``forward``, one backward of the summed losses, one plain Adam, ``SoftUpdate``: a TorchRL user's loop."""
+    updater = SoftUpdate(loss, tau=0.005)
+    optimizer = torch.optim.Adam(loss.parameters(), lr=3e-4)
+    keys = LOSS_KEYS[name]
+
+    def update():
+        # ``forward`` itself: ``loss(...)`` is the same call plus nn.Module's hook dispatch, which
+        # FLOP counting cannot walk through a loss's TensorDictParams
+        out = loss.forward(batch.clone(False))
+        optimizer.zero_grad()
+        sum(out[k] for k in keys).backward()
+        optimizer.step()
+        updater.step()
+
+    return update
+
+
+def ours_user(name: str, hidden, batch: TensorDict):
+    """cc_torchrl's loss on the user modules, driven through ``forward``."""
+    actor, critics = user_networks(name, hidden)
+    cls = {"ddpg": DDPGLoss, "td3": TD3Loss, "sac": SACLoss, "sd3": SD3Loss}[name]
+    kwargs = {} if name == "ddpg" else {"action_spec": SPEC}
+    loss = cls(actor, critics[0] if name == "ddpg" else critics, **kwargs)
+    return through_forward(loss, name, batch)
+
+
+def torchrl_user(name: str, hidden, batch: TensorDict):
+    """TorchRL's loss on the same user modules, driven the same way."""
+    actor, critics = user_networks(name, hidden)
+    if name == "ddpg":
+        loss = TorchRLDDPG(actor, critics[0], delay_actor=True, loss_function="l2")
+    elif name == "td3":
+        loss = TorchRLTD3(actor, critics, action_spec=SPEC, num_qvalue_nets=2, loss_function="l2")
+    else:
+        loss = TorchRLSAC(actor, critics, action_spec=SPEC, num_qvalue_nets=2, loss_function="l2")
+    return through_forward(loss, name, batch)
+
+
+def ours(name: str, hidden, batch: TensorDict, compile: bool = False, generic: bool = False):
+    """cc_torchrl: the loss, the pipeline's optimizers, target updater and UpdateStep (actor every step).
+
+    ``generic``: the same networks hidden from the raw-tensor path (:func:`opaque`).
+    """
     actor, critics = networks(name, hidden)
+    if generic:
+        actor, critics = opaque(actor), [opaque(c) for c in critics]
     cls = {"ddpg": DDPGLoss, "td3": TD3Loss, "sac": SACLoss, "sd3": SD3Loss}[name]
     kwargs = {} if name == "ddpg" else {"action_spec": SPEC}
     loss = cls(actor, critics[0] if name == "ddpg" else critics, **kwargs)
@@ -308,24 +407,30 @@ def matmul_peak(size: int = 1024, seconds: float = 1.0) -> float:
 def markdown(rows: list[dict], peak: float, threads: int) -> str:
     """The results as a Markdown table, headed by the command that produced them."""
     command = _report.command("benchmarks.update_throughput")
-    extra = [k for k in ("cc_torchrl compiled", "plain PyTorch") if any(f"{k} updates/s" in row for row in rows)]
-    head = ["loss", "baseline", "batch", "hidden", "GFLOP / update", "cc_torchrl updates/s", "baseline updates/s"]
+    extra = [k for k in ("cc_torchrl generic", "cc_torchrl compiled", "plain PyTorch")
+             if any(f"{k} updates/s" in row for row in rows)]
+    head = ["loss", "modules", "baseline", "batch", "hidden", "GFLOP / update", "cc_torchrl updates/s",
+            "baseline updates/s"]
     head += [f"{k} updates/s" for k in extra]
     head += ["ratio", "target", "share of the matmul peak"]
     lines = [
         f"Command: `{command}` (HalfCheetah-v5 sizes; eager unless marked compiled; {threads} threads; "
         "one update = losses, backward, optimizer steps, target update, actor every step for both "
-        "contenders; rounds alternate in one process; median per-round ratio).",
+        "contenders; rounds alternate in one process; median per-round ratio). Modules `builders`: "
+        "cc_torchrl.modules' networks through the pipeline's UpdateStep (`generic`: the same networks "
+        "on the module path, without the raw-tensor fast paths); `user`: the modules TorchRL's examples "
+        "write, through `forward` with one plain Adam, for both contenders.",
         "",
         "| " + " | ".join(head) + " |",
         "| " + " | ".join("---" for _ in head) + " |",
     ]
     for row in rows:
-        cells = [row["loss"].upper(), row["baseline"], str(row["batch"]), "-".join(map(str, row["hidden"])),
+        cells = [row["loss"].upper(), row["modules"], row["baseline"], str(row["batch"]),
+                 "-".join(map(str, row["hidden"])),
                  f"{row['gflop_per_update']:.2f}", f"{row['cc_torchrl updates/s']:.1f}",
                  f"{row['baseline updates/s']:.1f}"]
         cells += [f"{row[f'{k} updates/s']:.1f}" if f"{k} updates/s" in row else "-" for k in extra]
-        cells += [f"{row['ratio']:.2f}x", f"{TARGETS[row['loss']]}x", f"{row['peak_fraction']:.0%}"]
+        cells += [f"{row['ratio']:.2f}x", f"{TARGETS[row['modules']][row['loss']]}x", f"{row['peak_fraction']:.0%}"]
         lines.append("| " + " | ".join(cells) + " |")
     lines += ["", f"Matmul peak measured in the same process (float32, 1024-cube): {peak / 1e9:.0f} GFLOP/s."]
     return "\n".join(lines) + "\n"
@@ -334,6 +439,9 @@ def markdown(rows: list[dict], peak: float, threads: int) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--losses", nargs="+", default=["ddpg", "td3", "sac", "sd3"])
+    parser.add_argument("--shapes", nargs="+", default=["builders", "user"], choices=["builders", "user"],
+                        help="which module shapes to time (see the module docstring)")
+    parser.add_argument("--no-generic", action="store_true", help="skip the generic-path contender (builders)")
     parser.add_argument("--rounds", type=int, default=5)
     parser.add_argument("--seconds", type=float, default=2.0, help="per contender per round")
     parser.add_argument("--batch-size", type=int, default=256)
@@ -352,16 +460,24 @@ def main() -> None:
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads, {platform.processor() or platform.machine()}; "
           f"matmul peak {peak / 1e9:.0f} GFLOP/s")
     rows = []
-    for name in args.losses:
+    for shape, name in ((shape, name) for shape in args.shapes for name in args.losses):
         sd3 = name == "sd3"
-        hidden = args.sd3_hidden if sd3 else args.hidden
-        batch = make_batch(args.sd3_batch_size if sd3 else args.batch_size)
-        contenders = {"cc_torchrl": ours(name, hidden, batch)}
-        contenders["baseline"] = SD3Reference(hidden, batch) if sd3 else torchrl_stock(name, hidden, batch)
-        if args.compile:
-            contenders["cc_torchrl compiled"] = ours(name, hidden, batch, compile=True)
-        if args.plain and not sd3:
-            contenders["plain PyTorch"] = PlainUpdate(name, hidden, batch)
+        user = shape == "user"
+        # the SD3 paper's sizes for the builders' row; the user row keeps everyone's 256-256, batch 256
+        hidden = args.sd3_hidden if sd3 and not user else args.hidden
+        batch = make_batch(args.sd3_batch_size if sd3 and not user else args.batch_size)
+        if user:
+            contenders = {"cc_torchrl": ours_user(name, hidden, batch)}
+            contenders["baseline"] = SD3Reference(hidden, batch) if sd3 else torchrl_user(name, hidden, batch)
+        else:
+            contenders = {"cc_torchrl": ours(name, hidden, batch)}
+            contenders["baseline"] = SD3Reference(hidden, batch) if sd3 else torchrl_stock(name, hidden, batch)
+            if not args.no_generic:
+                contenders["cc_torchrl generic"] = ours(name, hidden, batch, generic=True)
+            if args.compile:
+                contenders["cc_torchrl compiled"] = ours(name, hidden, batch, compile=True)
+            if args.plain and not sd3:
+                contenders["plain PyTorch"] = PlainUpdate(name, hidden, batch)
         rates = {k: [] for k in contenders}
         for _ in range(args.rounds):
             for key, fn in contenders.items():
@@ -369,17 +485,19 @@ def main() -> None:
         work = flops(contenders["cc_torchrl"])
         row = {
             "loss": name,
-            "baseline": "authors' update, plain PyTorch" if sd3 else "TorchRL stock loss",
+            "modules": shape,
+            "baseline": ("naive SD3 update, plain PyTorch" if user else "authors' update, plain PyTorch") if sd3
+            else "TorchRL stock loss",
             "batch": batch.shape[0],
             "hidden": hidden,
             "gflop_per_update": work / 1e9,
             **{f"{k} updates/s": statistics.median(v) for k, v in rates.items()},
             "ratio": statistics.median(o / b for o, b in zip(rates["cc_torchrl"], rates["baseline"], strict=True)),
         }
-        best = max(statistics.median(v) for k, v in rates.items() if k.startswith("cc_torchrl"))
+        best = max(statistics.median(v) for k, v in rates.items() if k.startswith("cc_torchrl") and "generic" not in k)
         row["peak_fraction"] = best * work / peak
         rows.append(row)
-        print(f"{name:<5} {row['baseline']:<31} batch {row['batch']:<4} {row['gflop_per_update']:.2f} GFLOP  "
+        print(f"{name:<5} {shape:<8} {row['baseline']:<31} batch {row['batch']:<4} {row['gflop_per_update']:.2f} GFLOP  "
               + "  ".join(f"{k} {statistics.median(v):6.1f}/s" for k, v in rates.items())
               + f"  ratio {row['ratio']:.2f}x  peak {row['peak_fraction']:.0%}", flush=True)
     threads = torch.get_num_threads()

@@ -139,7 +139,7 @@ class ActorCriticLoss(LossModule):
         num_actor_nets: ``None`` for a single actor, or the number of stacked actors.
         num_qvalue_nets: the number of critics in the ensemble.
         bounds: the per-dimension ``(low, high)`` action bounds where the loss needs them
-            (see :func:`resolve_bounds`), else ``None``.
+            (from ``resolve_bounds``), else ``None``.
         action_spec: the action spec as given, kept for the losses that read it later.
         loss_function: the critic's distance, one of ``"l2"``, ``"l1"``, ``"smooth_l1"``.
         delay_actor: whether to keep a target copy of the actor.
@@ -440,7 +440,7 @@ class ActorCriticLoss(LossModule):
         other hyperparameters are theirs. TD(1) and TD(lambda) read a batch laid out as
         trajectories (time the last batch dimension) and cut them at ``("next", "done")``.
         The default TD(0) estimator is computed in one fused expression that equals
-        :class:`~torchrl.objectives.value.TD0Estimator`'s.
+        TorchRL's ``TD0Estimator``'s.
 
         Examples:
             >>> import torch
@@ -477,7 +477,7 @@ class ActorCriticLoss(LossModule):
     def _bellman_target(self, tensordict: TensorDictBase, next_value: Tensor) -> Tensor:
         """The critic target from ``V(s')`` by the loss's value estimator; ``next_value`` may carry leading dims.
 
-        The default :class:`~torchrl.objectives.value.TD0Estimator` is the fused
+        The default TorchRL ``TD0Estimator`` is the fused
         ``r + gamma (1 - terminated) V(s')``; any other estimator (TD(1), TD(lambda), a TD(0)
         with options) gets the next-state value under its value key and computes the target
         itself, with the leading dimensions in front of the batch.

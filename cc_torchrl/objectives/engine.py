@@ -486,7 +486,7 @@ class StochasticActor:
     """A probabilistic actor sampled by reparameterization: ``sample`` gives the action and its log-probability.
 
     The raw-tensor path takes the tanh-normal ``ProbabilisticActor`` over ``Sequential(MLP,
-    NormalParamExtractor)`` (see :func:`_gaussian_actor`): ``loc`` and ``scale`` on raw
+    NormalParamExtractor)``: ``loc`` and ``scale`` on raw
     tensors, then :func:`~cc_torchrl.objectives.functional.tanh_normal_rsample` (TorchRL's
     ``TanhNormal`` as one function, with the same draw for one seed) or, for another
     distribution class, that class built from them. Any other actor (a composite

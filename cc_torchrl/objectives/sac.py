@@ -76,8 +76,8 @@ class SACLoss(ActorCriticLoss):
         delay_qvalue: keep target critics. Defaults to ``True``.
         delay_value: TorchRL's target value network switch; without a value network (SAC v2)
             it has no effect, as in TorchRL.
-        gamma, priority_key: refused, as by TorchRL: use :meth:`make_value_estimator` and
-            ``set_keys(priority=...)``.
+        gamma: refused, as by TorchRL: the discount is set by :meth:`make_value_estimator`.
+        priority_key: refused, as by TorchRL: rename the priority with ``set_keys(priority=...)``.
         separate_losses: train parameters the critics share with the actor by the actor loss
             only. Defaults to ``False``.
         reduction: ``"mean"`` (default; also ``None``), ``"sum"`` or ``"none"``.
@@ -274,12 +274,14 @@ class SACLoss(ActorCriticLoss):
         self.register_buffer("_target_entropy", torch.tensor(target, device=self.action_low.device))
         return self._buffers["_target_entropy"]
 
-    def state_dict(self, *args, **kwargs):  # noqa: D102 (nn.Module's)
-        self.target_entropy  # noqa: B018 (resolved, so that the buffer is saved)
+    def state_dict(self, *args, **kwargs):
+        """``nn.Module.state_dict``, with ``target_entropy="auto"`` resolved first, so that it is saved."""
+        self.target_entropy  # noqa: B018
         return super().state_dict(*args, **kwargs)
 
-    def load_state_dict(self, state_dict, *args, **kwargs):  # noqa: D102 (nn.Module's)
-        self.target_entropy  # noqa: B018 (resolved, so that the buffer is there to load into)
+    def load_state_dict(self, state_dict, *args, **kwargs):
+        """``nn.Module.load_state_dict``, with ``target_entropy="auto"`` resolved first, so that it loads."""
+        self.target_entropy  # noqa: B018
         return super().load_state_dict(state_dict, *args, **kwargs)
 
     @property

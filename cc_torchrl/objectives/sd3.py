@@ -92,7 +92,8 @@ class SD3Loss(ActorCriticLoss):
         loss_function: critic distance. Defaults to ``"l2"``.
         delay_actor: keep target actors. Defaults to ``True``.
         delay_qvalue: keep target critics. Defaults to ``True``.
-        gamma, priority_key: refused, as by :class:`TD3Loss`.
+        gamma: refused, as by :class:`TD3Loss`.
+        priority_key: refused, as by :class:`TD3Loss`.
         separate_losses: train parameters the critics share with the actors by the actor loss
             only. Defaults to ``False``.
         reduction: ``"mean"`` (default; also ``None``), ``"sum"`` or ``"none"``.
@@ -270,7 +271,7 @@ class SD3Loss(ActorCriticLoss):
             tensordict: a batch of transitions.
 
         Returns:
-            A tensordict with the entries of :attr:`out_keys`.
+            A tensordict with the entries of the class's ``out_keys``.
         """
         loss_qvalue, value_meta = self.value_loss(tensordict)
         loss_actor, actor_meta = self.actor_loss(tensordict)

@@ -49,8 +49,8 @@ class TD3Loss(ActorCriticLoss):
             ``TD3Loss`` defaults to ``"smooth_l1"``.
         delay_actor: keep a target actor. Defaults to ``True``.
         delay_qvalue: keep target critics. Defaults to ``True``.
-        gamma, priority_key: refused, as by TorchRL: use :meth:`make_value_estimator` and
-            ``set_keys(priority=...)``.
+        gamma: refused, as by TorchRL: the discount is set by :meth:`make_value_estimator`.
+        priority_key: refused, as by TorchRL: rename the priority with ``set_keys(priority=...)``.
         separate_losses: train parameters the critics share with the actor by the actor loss
             only. Defaults to ``False``.
         reduction: ``"mean"`` (default; also ``None``), ``"sum"`` or ``"none"``.
@@ -183,7 +183,7 @@ class TD3Loss(ActorCriticLoss):
             tensordict: a batch of transitions.
 
         Returns:
-            A tensordict with TorchRL's entries (:attr:`out_keys`).
+            A tensordict with TorchRL's entries (the class's ``out_keys``).
         """
         loss_qvalue, value_meta = self.value_loss(tensordict)
         loss_actor, actor_meta = self.actor_loss(tensordict)
