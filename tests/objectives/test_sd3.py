@@ -34,7 +34,7 @@ def make_sd3(keys=DEFAULT_KEYS, **kwargs):
 
 
 def reference_target(loss, td, seed, pairs=(0, 1)):
-    """Softmax targets by explicit loops over pairs and candidates (DESIGN.md section 5)."""
+    """Softmax targets by explicit loops over pairs and candidates (the SD3 page's equations)."""
     obs, action, reward, term, next_obs = columns(td)
     gamma = float(loss.value_estimator.gamma)
     sigma, c, beta, k_samples = float(loss.policy_noise), float(loss.noise_clip), loss.beta, loss.num_samples
