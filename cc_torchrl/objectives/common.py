@@ -477,18 +477,23 @@ class ActorCriticLoss(LossModule):
     def _bellman_target(self, tensordict: TensorDictBase, next_value: Tensor) -> Tensor:
         """The critic target from ``V(s')`` by the loss's value estimator; ``next_value`` may carry leading dims.
 
-        The default TorchRL ``TD0Estimator`` is the fused
-        ``r + gamma (1 - terminated) V(s')``; any other estimator (TD(1), TD(lambda), a TD(0)
-        with options) gets the next-state value under its value key and computes the target
-        itself, with the leading dimensions in front of the batch.
+        The default :class:`~torchrl.objectives.value.TD0Estimator` is the fused
+        ``r + gamma^n (1 - terminated) V(s')``, with ``n`` the batch's ``steps_to_next_obs``
+        where TorchRL's ``MultiStep`` wrote one (else 1), as TorchRL's estimator reads it;
+        any other estimator (TD(1), TD(lambda), a TD(0) with options) gets the next-state
+        value under its value key and computes the target itself, with the leading
+        dimensions in front of the batch.
         """
         estimator = self.value_estimator
         batch = tensordict.batch_size
         keys = self.tensor_keys
+        steps_key = estimator.tensor_keys.steps_to_next_obs
+        steps = tensordict.get(steps_key, None)
         if type(estimator) is TD0Estimator and not estimator.average_rewards:
             reward = tensordict.get(("next", keys.reward)).reshape(batch)
             terminated = tensordict.get(("next", keys.terminated)).reshape(batch)
-            return F.td0_target(reward, terminated, next_value, estimator.gamma)
+            gamma = estimator.gamma if steps is None else estimator.gamma ** steps.reshape(batch)
+            return F.td0_target(reward, terminated, next_value, gamma)
         lead = next_value.shape[: next_value.dim() - len(batch)]
         entries = {}
         for key in (keys.reward, keys.done, keys.terminated):
@@ -498,6 +503,8 @@ class ActorCriticLoss(LossModule):
             entries[unravel_key(("next", key))] = value.expand(*lead, *value.shape)
         reward = entries[unravel_key(("next", keys.reward))]
         entries[unravel_key(("next", estimator.tensor_keys.value))] = next_value.reshape(reward.shape)
+        if steps is not None:
+            entries[unravel_key(steps_key)] = steps.expand(*lead, *steps.shape)
         inputs = TensorDict(entries, batch_size=[*lead, *batch], device=next_value.device)
         return estimator.value_estimate(inputs).reshape(next_value.shape)
 

@@ -258,6 +258,21 @@ class LossContract:
             expected.append(estimator.value_estimate(td.clone().set(("next", "next_value"), v.unsqueeze(-1))).squeeze(-1))
         torch.testing.assert_close(meta["target_value"], torch.stack(expected).reshape(next_value.shape))
 
+    @pytest.mark.parametrize("value_type", [ValueEstimators.TD0, ValueEstimators.TDLambda])
+    def test_n_step_transitions_discount_by_gamma_to_the_n(self, value_type):
+        """TorchRL's ``MultiStep`` writes ``steps_to_next_obs``: the bootstrap is discounted by ``gamma^n``."""
+        loss = self.make_loss()
+        hyper = {"gamma": 0.9} if value_type is ValueEstimators.TD0 else {"gamma": 0.9, "lmbda": 0.0}
+        loss.make_value_estimator(value_type, **hyper)  # TD(lambda=0) is TD(0) by TorchRL's own code
+        td = make_batch()
+        steps = torch.tensor([1, 2, 3, 3] * (td.shape[0] // 4)).unsqueeze(-1)
+        td.set("steps_to_next_obs", steps)
+        _, meta = seeded(loss.value_loss, td)
+        reward = td["next", "reward"].squeeze(-1)
+        alive = (~td["next", "terminated"].squeeze(-1)).float()
+        expected = reward + 0.9 ** steps.squeeze(-1).float() * alive * meta["next_state_value"]
+        torch.testing.assert_close(meta["target_value"], expected, atol=ATOL, rtol=1e-5)
+
     @pytest.mark.parametrize("value_type", [ValueEstimators.TD1, ValueEstimators.TDLambda])
     def test_multi_step_estimators_match_a_hand_recursion(self, value_type):
         loss = self.make_loss()
