@@ -82,7 +82,8 @@ def _dump_replay(buffer, path: Path) -> None:
     storage, sampler, writer = buffer.storage, buffer.sampler, buffer._writer
     held = len(storage)
     tree = getattr(sampler, "_sum_tree", None)
-    meta = {"held": held, "capacity": int(storage.max_size), "writer": writer.state_dict(), "prioritized": tree is not None}
+    meta = {"held": held, "capacity": int(storage.max_size), "writer": writer.state_dict(),
+            "prioritized": tree is not None}
     if held:
         data = TensorDict({"transitions": storage._storage[:held]}, [held])
         if tree is not None:
@@ -211,7 +212,8 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
 
     Partial folders of a killed save are never returned; a complete checkpoint displaced by a
     save of the same frame count that was killed half-way is (``.old_`` prefix). The files
-    are not checked against the manifest here: :func:`intact_checkpoint` does that.
+    are not checked against the manifest here: :func:`~cc_torchrl.trainers.checkpoint.intact_checkpoint`
+    does that.
     """
     found = _checkpoints(run_dir)
     return found[0] if found else None
@@ -221,7 +223,8 @@ def verify_checkpoint(path: Path) -> None:
     """Check every file of a checkpoint against its manifest: present, the same size, the same SHA-256.
 
     Raises:
-        CheckpointDamaged: the first file that differs (or a missing or unreadable manifest).
+        ~cc_torchrl.trainers.checkpoint.CheckpointDamaged: the first file that differs (or a missing or
+            unreadable manifest).
     """
     path = Path(path)
     try:
@@ -276,7 +279,8 @@ def read_state(path: Path) -> dict:
     """A checkpoint's ``state.pt`` (without touching its replay buffer), tensors and plain values only.
 
     Raises:
-        CheckpointDamaged: the file is not one ``torch.save`` wrote from plain values and tensors.
+        ~cc_torchrl.trainers.checkpoint.CheckpointDamaged: the file is not one ``torch.save`` wrote from
+            plain values and tensors.
     """
     try:
         return torch.load(Path(path) / "state.pt", weights_only=True)

@@ -4,7 +4,7 @@ cannot be written.
 
 The training loop raises these; ``cc-train`` reports each as one line and exits 3
 (:class:`NonFiniteDataError`), 4 (:class:`EnvCrashError`, :class:`WorkerDiedError`) or 5
-(:class:`OutputError`).
+(:class:`OutputError`). ``WorkerWatch`` is the thread that notices a dead worker.
 """
 
 from __future__ import annotations
@@ -16,8 +16,7 @@ import gymnasium as gym
 import torch
 from tensordict import TensorDictBase
 
-__all__ = ["NonFiniteDataError", "EnvCrashError", "WorkerDiedError", "OutputError", "find_non_finite", "env_call",
-           "WorkerWatch", "one_line"]
+__all__ = ["NonFiniteDataError", "EnvCrashError", "WorkerDiedError", "OutputError", "find_non_finite", "env_call"]
 
 
 def one_line(text) -> str:
@@ -107,7 +106,8 @@ def find_non_finite(td: TensorDictBase) -> tuple[str, int, float] | None:
 
     Examples:
         >>> from tensordict import TensorDict
-        >>> td = TensorDict({"observation": torch.zeros(3, 2), "next": {"reward": torch.tensor([[0.], [1.], [float("nan")]])}}, [3])
+        >>> reward = torch.tensor([[0.0], [1.0], [float("nan")]])
+        >>> td = TensorDict({"observation": torch.zeros(3, 2), "next": {"reward": reward}}, [3])
         >>> find_non_finite(td)
         ('next.reward', 2, nan)
         >>> find_non_finite(td.exclude(("next", "reward"))) is None
@@ -120,7 +120,7 @@ def find_non_finite(td: TensorDictBase) -> tuple[str, int, float] | None:
         bad = ~torch.isfinite(value.reshape(value.shape[0], -1)).all(-1)
         if bool(bad.any()):
             row = int(bad.nonzero()[0, 0])
-            if first is None or row < first[1]:  # the earliest frame: what came first (an action follows its observation)
+            if first is None or row < first[1]:  # the earliest: an action follows its observation
                 flat = value[row].reshape(-1)
                 name = key if isinstance(key, str) else ".".join(key)
                 first = (name, row, float(flat[~torch.isfinite(flat)][0]))

@@ -347,10 +347,11 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
         EnvError: an unknown environment or one whose spaces the pipeline cannot train on.
         NonFiniteError: a NaN or Inf loss or gradient; no update was applied from it, and no
             checkpoint or summary is written after it.
-        NonFiniteDataError: a NaN or Inf observation or reward, caught before it was stored.
-        EnvCrashError: the environment raised; a checkpoint of the progress before it was written.
-        WorkerDiedError: a collector worker ended; a checkpoint of the progress was written.
-        OutputError: the run directory could not be written (full, read-only, removed).
+        ~cc_torchrl.trainers.faults.NonFiniteDataError: a NaN or Inf observation or reward, caught before it was stored.
+        ~cc_torchrl.trainers.faults.EnvCrashError: the environment raised; a checkpoint of the progress
+            before it was written.
+        ~cc_torchrl.trainers.faults.WorkerDiedError: a collector worker ended; a checkpoint of the progress was written.
+        ~cc_torchrl.trainers.faults.OutputError: the run directory could not be written (full, read-only, removed).
         TrainingInterrupted: SIGTERM or SIGINT; a final checkpoint was written, no summary.
     """
     from torchrl.collectors import Collector, MultiSyncCollector
