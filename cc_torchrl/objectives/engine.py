@@ -388,6 +388,10 @@ class CriticEnsemble:
         x = x.reshape(x.shape[0], -1, x.shape[-1]) if paired else x.reshape(-1, x.shape[-1])
         return mlp_forward(x, self.layers(params), stacked=True).reshape(-1, *lead)
 
+    #: Candidate rows scored per block by :meth:`_q_per_state` (``None``: all at once). A block's
+    #: activations stay in the processor's caches; ``benchmarks.update_throughput`` measures it.
+    rows_per_block: int | None = 2048
+
     def _q_per_state(
         self, tensordict: TensorDictBase, action: Tensor, params: TensorDictBase, leading: int, extra: int
     ) -> Tensor:
@@ -395,7 +399,9 @@ class CriticEnsemble:
 
         ``W [s, a] + b = (W_s s + b) + W_a a``: the state part is computed for the batch and
         broadcast over the ``leading`` and ``extra`` dimensions of ``action``, so the first
-        layer's matmul is only as wide as the action, not the whole input.
+        layer's matmul is only as wide as the action, not the whole input. The candidates are
+        scored in blocks of about :attr:`rows_per_block` rows, each block through every layer
+        before the next.
         """
         layers = self.layers(params)
         (weight, bias, act), rest = layers[0], layers[1:]
@@ -414,14 +420,23 @@ class CriticEnsemble:
         state = torch.cat(states, -1) if len(states) > 1 else states[0]
         members, width = weight.shape[0], weight.shape[1]
         state_part = torch.baddbmm(bias.unsqueeze(-2), state.expand(members, *state.shape), w_state.mT)
-        flat = action.reshape(-1, action.shape[-1]).expand(members, -1, -1)
-        x = torch.bmm(flat, w_action.mT).view(members, *action.shape[:-1], width)
-        x = x.add_(state_part.view(members, *([1] * leading), *batch, *([1] * extra), width))
-        if type(act) is nn.ReLU:
-            x = torch.relu_(x)
-        elif act is not None:
-            x = act(x)
-        out = mlp_forward(x.view(members, -1, width), rest, stacked=True)
+        # rows (lead, state, candidate): the state part is shared by the lead dims and the candidates
+        lead, candidates = action.shape[:leading].numel(), action.shape[leading + len(batch) : -1].numel()
+        states_n = state.shape[0]
+        actions = action.reshape(lead, states_n, candidates, action.shape[-1])
+        block = states_n if self.rows_per_block is None else max(1, self.rows_per_block // (lead * candidates))
+        outs = []
+        for start in range(0, states_n, block):
+            chunk = actions[:, start : start + block]
+            flat = chunk.reshape(-1, chunk.shape[-1]).expand(members, -1, -1)
+            x = torch.bmm(flat, w_action.mT).view(members, lead, chunk.shape[1], candidates, width)
+            x = x.add_(state_part[:, start : start + block].view(members, 1, -1, 1, width))
+            if type(act) is nn.ReLU:
+                x = torch.relu_(x)
+            elif act is not None:
+                x = act(x)
+            outs.append(mlp_forward(x.view(members, -1, width), rest, stacked=True).view(members, lead, -1, candidates))
+        out = outs[0] if len(outs) == 1 else torch.cat(outs, 2)
         return out.reshape(members, *action.shape[:-1])
 
 

@@ -183,6 +183,23 @@ def test_the_state_part_once_per_state_is_the_whole_first_layer(action_first):
     torch.testing.assert_close(per_state, whole, atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.parametrize("rows_per_block", [1, 7, 300])
+def test_candidates_scored_in_blocks_equal_one_pass(rows_per_block, monkeypatch):
+    """Blocks of candidate rows (uneven ones included) give the scores of one pass over all of them."""
+    from cc_torchrl.objectives.engine import CriticEnsemble
+
+    loss = make_sd3(num_samples=9)
+    engine = loss.critic_engine
+    td = make_batch()
+    candidates = torch.randn(2, BATCH, 9, ACT_DIM)
+    monkeypatch.setattr(CriticEnsemble, "rows_per_block", None)
+    whole = engine.q(td, loss.critic_params, action=candidates, leading=1)
+    monkeypatch.setattr(CriticEnsemble, "rows_per_block", rows_per_block)
+    blocked = engine.q(td, loss.critic_params, action=candidates, leading=1)
+    assert blocked.shape == (2, 2, BATCH, 9)
+    torch.testing.assert_close(blocked, whole, atol=1e-6, rtol=1e-6)
+
+
 def test_generic_critic_scores_every_candidate_in_one_vmapped_call():
     loss = make_sd3(num_samples=50)
     loss.critic_engine.fast = False  # force the generic path, used for critics that are not plain MLPs
