@@ -55,6 +55,7 @@ from torch.utils.flop_counter import FlopCounterMode
 from benchmarks import _report
 from cc_torchrl.modules import make_deterministic_actor, make_qvalue, make_tanh_normal_actor
 from cc_torchrl.objectives import DDPGLoss, SACLoss, SD3Loss, TD3Loss
+from cc_torchrl.objectives.engine import CriticEnsemble
 from cc_torchrl.trainers.builders import build_optimizers, build_target_updater
 from cc_torchrl.trainers.update import UpdateStep
 
@@ -181,6 +182,19 @@ def torchrl_user(name: str, hidden, batch: TensorDict):
     else:
         loss = TorchRLSAC(actor, critics, action_spec=SPEC, num_qvalue_nets=2, loss_function="l2")
     return through_forward(loss, name, batch)
+
+
+def unblocked(update):
+    """``update`` with SD3's candidates scored in one pass rather than in blocks (what the blocks pay)."""
+
+    def call():
+        saved, CriticEnsemble.rows_per_block = CriticEnsemble.rows_per_block, None
+        try:
+            update()
+        finally:
+            CriticEnsemble.rows_per_block = saved
+
+    return call
 
 
 def ours(name: str, hidden, batch: TensorDict, compile: bool = False, generic: bool = False):
@@ -407,7 +421,7 @@ def matmul_peak(size: int = 1024, seconds: float = 1.0) -> float:
 def markdown(rows: list[dict], peak: float, threads: int) -> str:
     """The results as a Markdown table, headed by the command that produced them."""
     command = _report.command("benchmarks.update_throughput")
-    extra = [k for k in ("cc_torchrl generic", "cc_torchrl compiled", "plain PyTorch")
+    extra = [k for k in ("cc_torchrl generic", "cc_torchrl unblocked", "cc_torchrl compiled", "plain PyTorch")
              if any(f"{k} updates/s" in row for row in rows)]
     head = ["loss", "modules", "baseline", "batch", "hidden", "GFLOP / update", "cc_torchrl updates/s",
             "baseline updates/s"]
@@ -418,7 +432,8 @@ def markdown(rows: list[dict], peak: float, threads: int) -> str:
         "one update = losses, backward, optimizer steps, target update, actor every step for both "
         "contenders; rounds alternate in one process; median per-round ratio). Modules `builders`: "
         "cc_torchrl.modules' networks through the pipeline's UpdateStep (`generic`: the same networks "
-        "on the module path, without the raw-tensor fast paths); `user`: the modules TorchRL's examples "
+        "on the module path, without the raw-tensor fast paths; `unblocked`: SD3's candidates scored in one "
+        "pass instead of blocks of 2048 rows); `user`: the modules TorchRL's examples "
         "write, through `forward` with one plain Adam, for both contenders.",
         "",
         "| " + " | ".join(head) + " |",
@@ -469,11 +484,15 @@ def main() -> None:
         if user:
             contenders = {"cc_torchrl": ours_user(name, hidden, batch)}
             contenders["baseline"] = SD3Reference(hidden, batch) if sd3 else torchrl_user(name, hidden, batch)
+            if sd3:
+                contenders["cc_torchrl unblocked"] = unblocked(contenders["cc_torchrl"])
         else:
             contenders = {"cc_torchrl": ours(name, hidden, batch)}
             contenders["baseline"] = SD3Reference(hidden, batch) if sd3 else torchrl_stock(name, hidden, batch)
             if not args.no_generic:
                 contenders["cc_torchrl generic"] = ours(name, hidden, batch, generic=True)
+            if sd3:
+                contenders["cc_torchrl unblocked"] = unblocked(contenders["cc_torchrl"])
             if args.compile:
                 contenders["cc_torchrl compiled"] = ours(name, hidden, batch, compile=True)
             if args.plain and not sd3:
@@ -494,7 +513,8 @@ def main() -> None:
             **{f"{k} updates/s": statistics.median(v) for k, v in rates.items()},
             "ratio": statistics.median(o / b for o, b in zip(rates["cc_torchrl"], rates["baseline"], strict=True)),
         }
-        best = max(statistics.median(v) for k, v in rates.items() if k.startswith("cc_torchrl") and "generic" not in k)
+        best = max(statistics.median(v) for k, v in rates.items()
+                   if k.startswith("cc_torchrl") and k not in ("cc_torchrl generic", "cc_torchrl unblocked"))
         row["peak_fraction"] = best * work / peak
         rows.append(row)
         print(f"{name:<5} {shape:<8} {row['baseline']:<31} batch {row['batch']:<4} {row['gflop_per_update']:.2f} GFLOP  "

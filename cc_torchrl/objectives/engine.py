@@ -388,8 +388,9 @@ class CriticEnsemble:
         x = x.reshape(x.shape[0], -1, x.shape[-1]) if paired else x.reshape(-1, x.shape[-1])
         return mlp_forward(x, self.layers(params), stacked=True).reshape(-1, *lead)
 
-    #: Candidate rows scored per block by :meth:`_q_per_state` (``None``: all at once). A block's
-    #: activations stay in the processor's caches; ``benchmarks.update_throughput`` measures it.
+    #: Candidate rows scored per block when SD3 scores many actions per state (``None``: all
+    #: at once). A block's activations stay in the processor's caches
+    #: (``benchmarks.update_throughput``'s ``unblocked`` column times one pass).
     rows_per_block: int | None = 2048
 
     def _q_per_state(
