@@ -296,12 +296,11 @@ class SACLoss(ActorCriticLoss):
     @property
     def actor_engine(self) -> StochasticActor:
         """The actor, as :class:`~cc_torchrl.objectives.engine.StochasticActor` samples it."""
-        params = self.actor_network_params
-        ref = next(iter(params.values(True, True)))
-        return self._cached(
-            "actor_engine",
-            lambda: StochasticActor(self.actor_network, action_key=self.tensor_keys.action, device=ref.device, dtype=ref.dtype),
-        )
+        def build():
+            ref = next(iter(self.actor_network_params.values(True, True)))
+            return StochasticActor(self.actor_network, action_key=self.tensor_keys.action, device=ref.device, dtype=ref.dtype)
+
+        return self._cached("actor_engine", build)
 
     def _mask_done(self, tensordict: TensorDictBase, action, log_prob: Tensor):
         """``skip_done_states``: zero action and log-probability where ``("next", done)`` is set."""
