@@ -1,7 +1,7 @@
 """Typed schemas of every config group, with the range of every key.
 
-Each dataclass is stored in Hydra's ``ConfigStore`` as ``base_<name>`` (see
-:func:`register_configs`); every YAML option under ``conf/`` starts from one of them and only
+Each dataclass is stored in Hydra's ``ConfigStore`` (see
+:func:`cc_torchrl.configs.register_configs`); every YAML option under ``conf/`` starts from one of them and only
 sets values, so a misspelt key or a wrong type fails when the config is composed.
 
 Every field also carries its range (``ranged(default, Range(...))``); OmegaConf does not run
@@ -390,17 +390,6 @@ GROUP_SCHEMAS: dict[str, dict[str, type]] = {
     "optim": {"optim": OptimConfig},
     "logger": {"logger": LoggerConfig},
 }
-
-
-def register_configs() -> None:
-    """Store every schema in Hydra's ``ConfigStore`` (``base_config`` and ``<group>/base_<name>``)."""
-    from hydra.core.config_store import ConfigStore
-
-    cs = ConfigStore.instance()
-    cs.store(name="base_config", node=TrainConfig)
-    for group, schemas in GROUP_SCHEMAS.items():
-        for name, schema in schemas.items():
-            cs.store(group=group, name=f"base_{name}", node=schema)
 
 
 # -- devices ----------------------------------------------------------------------------------

@@ -28,26 +28,25 @@ import math
 import os
 import shutil
 import signal
-import sys
 import threading
 import time
 from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
-from tqdm.auto import tqdm
 
 from cc_torchrl.configs.schema import ConfigError, resolve_device, validate
 from cc_torchrl.data import anneal_priority_beta, make_replay_buffer
 from cc_torchrl.envs import check_env, env_spec, make_env, observation_stats
 from cc_torchrl.objectives import SACLoss
 from cc_torchrl.trainers.builders import build_loss, build_optimizers, build_policy, build_target_updater
-from cc_torchrl.trainers.checkpoint import (CHECKPOINT_DIR, CheckpointDamaged, intact_checkpoint, load_checkpoint,
-                                            read_state, save_checkpoint)
+from cc_torchrl.trainers.checkpoint import CheckpointDamaged, load_checkpoint, save_checkpoint
 from cc_torchrl.trainers.evaluation import evaluate, mean_std
 from cc_torchrl.trainers.faults import (EnvCrashError, NonFiniteDataError, OutputError, WorkerDiedError, WorkerWatch,
                                         env_call, find_non_finite)
 from cc_torchrl.trainers.health import HealthMonitor
+from cc_torchrl.trainers.progress import Progress
+from cc_torchrl.trainers.resume import check_frames_left, check_resume, resume_point
 from cc_torchrl.trainers.update import NonFiniteError, UpdateStep
 
 __all__ = ["ConfigError", "TrainingInterrupted", "train", "resolve_device", "total_frames_of"]
@@ -83,34 +82,6 @@ def _check_logger(name: str) -> None:
     package = _LOGGER_PACKAGES.get(name)
     if package is not None and importlib.util.find_spec(package) is None:
         raise ConfigError(f"logger={name} needs the {package} package: pip install 'cc_torchrl[{name}]'.")
-
-
-#: Groups a resumed run must share with its checkpoint: they define the networks, the
-#: optimizers' and the buffer's state, and the data; everything else may change on resume.
-_RESUME_GROUPS = ("loss", "network", "env", "replay", "target_updater", "optim", "seed")
-_RESUME_FREE = frozenset({"env.default_frames"})
-
-
-def _flatten(node, prefix: str) -> dict:
-    if isinstance(node, dict):
-        out = {}
-        for key, value in node.items():
-            out.update(_flatten(value, f"{prefix}.{key}"))
-        return out
-    return {prefix: node}
-
-
-def _check_resume(saved: dict, cfg: DictConfig, path: Path) -> None:
-    now = OmegaConf.to_container(cfg, resolve=True)
-    for group in _RESUME_GROUPS:
-        old, new = _flatten(saved.get(group), group), _flatten(now.get(group), group)
-        for key in sorted(set(old) | set(new)):
-            if key not in _RESUME_FREE and old.get(key) != new.get(key):
-                raise ConfigError(
-                    f"resume=true with {key}={new.get(key)!r}, but {path} was trained with {key}={old.get(key)!r}; "
-                    "expected the same value (on resume only the collector, eval, logger, checkpoint, health, "
-                    "device and compile settings may change)."
-                )
 
 
 def _row_step(line: str) -> int | None:
@@ -240,30 +211,6 @@ def _plot_curve(path: Path, curve: list[tuple[int, float, float]], title: str) -
     plt.close(fig)
 
 
-class _Progress:
-    """A tqdm bar on a terminal; plain periodic lines (about every 10%) elsewhere."""
-
-    def __init__(self, total: int, initial: int) -> None:
-        self.total = total
-        self.interactive = sys.stderr.isatty()
-        self.bar = tqdm(total=total, initial=initial, unit="frame", disable=not self.interactive, dynamic_ncols=True)
-        self.next_line = initial + max(total // 10, 1)
-        self.start, self.start_frames = time.perf_counter(), initial
-
-    def update(self, frames: int, n: int, last_return: float | None) -> None:
-        fps = (frames - self.start_frames) / max(time.perf_counter() - self.start, 1e-9)
-        text = "n/a" if last_return is None else f"{last_return:.1f}"
-        if self.interactive:
-            self.bar.update(n)
-            self.bar.set_postfix_str(f"fps {fps:.0f}  eval {text}", refresh=False)
-        elif frames >= self.next_line or frames >= self.total:
-            log.info("frames %d/%d  fps %.0f  last eval return %s", frames, self.total, fps, text)
-            self.next_line += max(self.total // 10, 1)
-
-    def close(self) -> None:
-        self.bar.close()
-
-
 def _health_monitor(cfg: DictConfig, loss, env) -> HealthMonitor:
     health = cfg.health
     sac = isinstance(loss, SACLoss)
@@ -279,43 +226,6 @@ def _health_monitor(cfg: DictConfig, loss, env) -> HealthMonitor:
         td_growth=health.td_growth,
         repeat_every=health.repeat_every,
     )
-
-
-def _resume_point(cfg: DictConfig, run_dir: Path) -> tuple[Path, dict]:
-    """The newest intact checkpoint and its state; the damaged newer ones are named in a warning."""
-    path, skipped = intact_checkpoint(run_dir)
-    for bad, reason in skipped:
-        older = f"falling back to the older {path}" if path is not None else "no older checkpoint is intact"
-        log.warning("checkpoint %s is damaged (%s): %s", bad, reason, older)
-    if path is None:
-        where = run_dir / CHECKPOINT_DIR
-        if skipped:
-            bad, reason = skipped[0]
-            raise ConfigError(
-                f"resume=true but no checkpoint in {where} is intact (the newest, {bad.name}: {reason}); expected a "
-                "checkpoint that matches its manifest (or resume=false to start over)."
-            )
-        raise ConfigError(
-            f"resume=true but {where} holds no checkpoint to resume from; expected the hydra.run.dir of a run that "
-            "wrote one (or resume=false)."
-        )
-    try:
-        state = read_state(path)
-    except CheckpointDamaged as err:
-        raise ConfigError(f"resume=true but {path} cannot be read ({err}); expected a checkpoint cc-train "
-                          "wrote (or resume=false to start over).") from None
-    return path, state
-
-
-def _check_frames_left(cfg: DictConfig, total: int, frames: int) -> None:
-    """A resumed run must reach ``total`` in whole batches (the batch size may change on resume)."""
-    fpb = cfg.collector.frames_per_batch
-    if total > frames and (total - frames) % fpb:
-        key = "collector.total_frames" if cfg.collector.total_frames is not None else "env.default_frames"
-        raise ConfigError(
-            f"{key}={total} leaves {total - frames} frames after the checkpoint's {frames}, which "
-            f"collector.frames_per_batch={fpb} does not divide; expected a budget of {frames} plus a multiple of {fpb}."
-        )
 
 
 @contextlib.contextmanager
@@ -364,9 +274,9 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     total = total_frames_of(cfg)
     resume_from, state = None, None
     if cfg.resume:
-        resume_from, state = _resume_point(cfg, run_dir)
-        _check_resume(state.get("config", {}), cfg, resume_from)
-        _check_frames_left(cfg, total, state["frames"])
+        resume_from, state = resume_point(cfg, run_dir)
+        check_resume(state.get("config", {}), cfg, resume_from)
+        check_frames_left(cfg, total, state["frames"])
 
     torch.manual_seed(cfg.seed)
     env_kwargs = dict(
@@ -461,7 +371,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
         raise EnvCrashError(cfg.env.name, call, err, frames, last_ckpt["path"], False) from err
 
     start = time.perf_counter()
-    progress = _Progress(total, frames)
+    progress = Progress(total, frames)
     every_eval, every_ckpt = cfg.eval.every, cfg.checkpoint.every
     next_eval = (frames // every_eval + 1) * every_eval if cfg.eval.episodes > 0 else math.inf
     next_ckpt = (frames // every_ckpt + 1) * every_ckpt if every_ckpt > 0 else math.inf
