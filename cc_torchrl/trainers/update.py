@@ -7,7 +7,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives.utils import TargetNetUpdater
 
-from cc_torchrl.objectives import PairSoftUpdate, SACLoss, SD3Loss
+from cc_torchrl.algorithms import AlgorithmSpec, spec_of
 from cc_torchrl.objectives.common import ActorCriticLoss, check_positive_int
 
 __all__ = ["UpdateStep", "NonFiniteError"]
@@ -62,15 +62,17 @@ class NonFiniteError(RuntimeError):
 
 
 class UpdateStep:
-    """One update of an off-policy actor-critic, the same for all four losses.
+    """One update of an off-policy actor-critic, as the loss's algorithm spec declares it.
 
     Each call samples a batch, steps the critics on the loss's ``value_loss``, writes the TD errors
-    back to a prioritized buffer, and every ``policy_delay`` calls steps the actor (and SAC's
-    temperature) and moves the targets. TD3's delayed policy update is ``policy_delay=2``:
-    the actor and the targets move only on actor steps.
+    back to a prioritized buffer, and every ``policy_delay`` calls steps the actor (with the
+    losses the spec's ``actor_terms`` add: SAC's temperature) and moves the targets. TD3's
+    delayed policy update is ``policy_delay=2``: the actor and the targets move only on actor
+    steps.
 
-    With ``sequential=True`` (SD3 only) a call runs the reference's schedule: pair 1 on one
-    batch, then pair 2 on a fresh batch, each pass moving its own targets.
+    With ``sequential=True`` (an algorithm of several pairs: SD3) a call runs the reference's
+    schedule: pair 1 on one batch, then pair 2 on a fresh batch, each pass moving its own
+    targets.
 
     A NaN or Inf in any loss or gradient raises :class:`NonFiniteError`, naming the loss term,
     before that optimizer steps: no update is applied from a non-finite value.
@@ -83,8 +85,9 @@ class UpdateStep:
     Keyword Args:
         policy_delay: critic updates per actor update.
         max_grad_norm: clip each network's gradient norm to this; ``None`` for no clipping.
-        sequential: SD3's pair-by-pair schedule.
+        sequential: the pair-by-pair schedule of an algorithm with several pairs (SD3).
         compile: run the loss's ``value_loss`` and ``actor_loss`` through ``torch.compile``.
+        spec: the algorithm; by default the registered one of the loss's class.
 
     Examples:
         >>> import torch
@@ -121,12 +124,16 @@ class UpdateStep:
         max_grad_norm: float | None = None,
         sequential: bool = False,
         compile: bool = False,
+        spec: AlgorithmSpec | None = None,
     ) -> None:
-        check_positive_int("loss.policy_delay", policy_delay)
+        check_positive_int("UpdateStep: policy_delay", policy_delay)
         if max_grad_norm is not None and not max_grad_norm > 0:
-            raise ValueError(f"optim.max_grad_norm={max_grad_norm!r} is not supported; expected null or > 0.")
-        if sequential and not isinstance(loss, SD3Loss):
-            raise ValueError(f"loss.sequential=true is SD3's schedule; {type(loss).__name__} has no pairs.")
+            raise ValueError(f"UpdateStep: max_grad_norm={max_grad_norm!r} is not supported; expected None or > 0.")
+        self.spec = spec_of(loss) if spec is None else spec
+        if sequential and self.spec.pairs < 2:
+            raise ValueError(
+                f"UpdateStep: sequential=True is the pair-by-pair schedule; {type(loss).__name__} has no pairs."
+            )
         self.loss = loss
         self.optimizers = optimizers
         self.target_updater = target_updater
@@ -202,22 +209,22 @@ class UpdateStep:
         metrics[self._critic_key] = loss_qvalue.detach()
         if actor_step:
             loss_actor, actor_metrics = self._actor_loss(batch, **kwargs)
-            log_prob = actor_metrics.pop("log_prob", None)
-            terms = [("actor", loss_actor, "loss_actor" + suffix)]
-            if isinstance(self.loss, SACLoss):
-                loss_alpha, alpha_metrics = self.loss.alpha_loss(log_prob, batch)
-                if "alpha" in self.optimizers:
-                    terms.append(("alpha", loss_alpha, "loss_alpha"))
-                metrics.update(alpha_metrics, loss_alpha=loss_alpha.detach())
-            self._optimize(*terms)
-            metrics.update(actor_metrics, loss_actor=loss_actor.detach())
-            if isinstance(self.target_updater, PairSoftUpdate):
+            extra, extra_metrics = self.spec.actor_terms(self.loss, actor_metrics, batch, self.optimizers)
+            actor_metrics.pop("log_prob", None)  # per sample: not a metric
+            self._optimize(("actor", loss_actor, "loss_actor" + suffix), *extra)
+            metrics.update(extra_metrics, **actor_metrics, loss_actor=loss_actor.detach())
+            if self._pairwise_targets:
                 self.target_updater.step(pair=pair)
         return metrics
 
     @property
     def _critic_key(self) -> str:
-        return "loss_value" if self.loss.critic_name == "value_network" else "loss_qvalue"
+        return self.spec.critic_loss_key
+
+    @property
+    def _pairwise_targets(self) -> bool:
+        """Whether the target updater moves one pair at a time (each pass its own pair's)."""
+        return self.spec.pairs > 1 and isinstance(self.target_updater, self.spec.target_updater)
 
     def __call__(self, buffer: TensorDictReplayBuffer) -> TensorDict:
         """Run one update on batches sampled from ``buffer``; returns detached scalar metrics."""
@@ -230,6 +237,6 @@ class UpdateStep:
                     metrics[key] = metrics[key] + value if key.startswith("loss_") and key in metrics else value
         else:
             metrics = self._pass(buffer, buffer.sample(), None, actor_step)
-        if actor_step and not isinstance(self.target_updater, PairSoftUpdate):
+        if actor_step and not self._pairwise_targets:
             self.target_updater.step()
         return TensorDict(metrics, [])

@@ -9,7 +9,11 @@ from omegaconf import OmegaConf
 from omegaconf.errors import ConfigAttributeError, ConfigKeyError, ValidationError
 
 from cc_torchrl.configs import GROUP_SCHEMAS
-from cc_torchrl.configs.schema import DDPGLossConfig, SACLossConfig, SD3LossConfig, TD3LossConfig
+from cc_torchrl.algorithms.ddpg import DDPGLossConfig
+from cc_torchrl.algorithms.sac import SACLossConfig
+from cc_torchrl.algorithms.sd3 import SD3LossConfig
+from cc_torchrl.algorithms.td3 import TD3LossConfig
+from cc_torchrl.algorithms import ALGORITHMS
 from cc_torchrl.trainers.builders import LOSSES, NOISE_KEYS, PIPELINE_LOSS_KEYS
 from tests.conftest import compose_config
 
@@ -97,7 +101,7 @@ def test_loss_schema_matches_the_constructor(name):
     """One field per constructor argument, with the constructor's default (config parity)."""
     params = inspect.signature(LOSSES[name]).parameters
     fields = {f: v for f, v in OmegaConf.to_container(OmegaConf.structured(LOSS_SCHEMAS[name])).items()
-              if f not in PIPELINE_LOSS_KEYS}
+              if f not in PIPELINE_LOSS_KEYS | ALGORITHMS[name].pipeline_keys}
     missing = set(params) - set(fields) - NOT_CONFIGURED
     assert not missing, f"constructor arguments without a config key: {missing}"
     unknown = set(fields) - set(params)

@@ -9,7 +9,9 @@ import pytest
 import torch
 
 from cc_torchrl.configs import GROUP_SCHEMAS, HealthConfig, TrainConfig
-from cc_torchrl.configs.schema import CheckpointConfig, ConfigError, EvalConfig, _checks, resolve_device, validate
+from cc_torchrl.configs.devices import resolve_device
+from cc_torchrl.configs.schema import CheckpointConfig, ConfigError, EvalConfig
+from cc_torchrl.configs.validation import _checks, validate
 from cc_torchrl.envs import EnvError, check_env
 from cc_torchrl.trainers.loop import train
 from tests.conftest import compose_config, tiny

@@ -84,7 +84,7 @@ def test_sd3_sequential_runs_pair_one_then_pair_two_on_fresh_batches():
 @pytest.mark.parametrize(
     "kwargs, match",
     [({"policy_delay": 0}, "policy_delay=0"), ({"max_grad_norm": -1.0}, "max_grad_norm=-1.0"),
-     ({"sequential": True}, "sequential=true")],
+     ({"sequential": True}, "sequential=True")],
 )
 def test_bad_settings_are_named(kwargs, match):
     loss = TD3Loss(deterministic_actor(), critics(2), action_spec=SPEC)

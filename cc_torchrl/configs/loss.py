@@ -1,0 +1,30 @@
+"""The keys every loss config shares; each algorithm's own schema extends it (:mod:`cc_torchrl.algorithms`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from omegaconf import MISSING
+
+from cc_torchrl.configs.ranges import COUNT, NON_NEGATIVE, OneOf, Range, ranged
+from cc_torchrl.objectives.common import LOSS_FUNCTIONS
+
+__all__ = ["LossConfig"]
+
+
+def registered_names() -> tuple[str, ...]:
+    """The ``loss.name`` values: the algorithms registered now."""
+    from cc_torchrl.algorithms import ALGORITHMS
+
+    return tuple(ALGORITHMS)
+
+
+@dataclass
+class LossConfig:
+    """Keys shared by every loss."""
+
+    name: str = ranged(MISSING, OneOf(registered_names))  #: which loss: ddpg | td3 | sac | sd3 (or a registered one)
+    gamma: float = ranged(0.99, Range(0, 1, high_open=True))  #: discount factor, in [0, 1)
+    loss_function: str = ranged("l2", OneOf(LOSS_FUNCTIONS))  #: critic distance: l2 | l1 | smooth_l1
+    policy_delay: int = ranged(1, COUNT)  #: critic updates per actor (and target) update
+    exploration_noise: float = ranged(0.1, NON_NEGATIVE)  #: Gaussian exploration std, fraction of the action scale
