@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import functools
 import inspect
-import logging
 from collections.abc import Mapping
 
 import torch
@@ -16,7 +15,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import HardUpdate
 from torchrl.objectives.utils import TargetNetUpdater
 
-from cc_torchrl.algorithms import ALGORITHMS, spec_named, spec_of
+from cc_torchrl.algorithms import ALGORITHMS, AlgorithmSpec, spec_named, spec_of
 from cc_torchrl.envs import action_scale, observation_dim
 from cc_torchrl.modules import make_qvalue
 from cc_torchrl.objectives.common import ActorCriticLoss
@@ -31,7 +30,6 @@ __all__ = [
     "build_target_updater",
 ]
 
-log = logging.getLogger(__name__)
 
 
 class _Losses(Mapping):
@@ -94,17 +92,20 @@ def build_loss(loss_cfg, network_cfg, env, *, env_name: str | None = None) -> Ac
     return loss
 
 
-def build_policy(loss: ActorCriticLoss, loss_cfg, env) -> TensorDictModuleBase:
+def build_policy(loss: ActorCriticLoss, loss_cfg, env, *, spec: AlgorithmSpec | None = None) -> TensorDictModuleBase:
     """The acting policy the algorithm declares: the actor (SD3: its Q rule) plus exploration noise.
 
     The noise acts only under ``ExplorationType.RANDOM`` (the collector's mode); evaluation
     runs the same policy under ``ExplorationType.DETERMINISTIC``. SAC explores by sampling its
-    own distribution and gets no extra noise.
+    own distribution and gets no extra noise. ``spec``: the algorithm (by default the
+    registered one of the loss's class).
     """
-    return spec_of(loss).acting_policy(loss, _as_dict(loss_cfg), env)
+    return (spec or spec_of(loss)).acting_policy(loss, _as_dict(loss_cfg), env)
 
 
-def build_optimizers(loss: ActorCriticLoss, optim_cfg) -> dict[str, torch.optim.Optimizer]:
+def build_optimizers(
+    loss: ActorCriticLoss, optim_cfg, *, spec: AlgorithmSpec | None = None
+) -> dict[str, torch.optim.Optimizer]:
     """Adam for each parameter group the algorithm declares (actor, critics, SAC's temperature).
 
     ``optim.<group>_lr`` (``actor_lr``, ``critic_lr``, ``alpha_lr``) overrides ``optim.lr``; the
@@ -116,13 +117,13 @@ def build_optimizers(loss: ActorCriticLoss, optim_cfg) -> dict[str, torch.optim.
     # per-tensor loop it replaces took a fifth of a CPU update
     adam = functools.partial(torch.optim.Adam, fused=True)
     optimizers = {}
-    for name, params in spec_of(loss).parameter_groups(loss).items():
+    for name, params in (spec or spec_of(loss)).parameter_groups(loss).items():
         decay = cfg["critic_weight_decay"] if name == "critic" else 0.0
         optimizers[name] = adam(params, lr=cfg.get(f"{name}_lr") or lr, weight_decay=decay)
     return optimizers
 
 
-def build_target_updater(loss: ActorCriticLoss, updater_cfg) -> TargetNetUpdater:
+def build_target_updater(loss: ActorCriticLoss, updater_cfg, *, spec: AlgorithmSpec | None = None) -> TargetNetUpdater:
     """A soft update (``tau``; the algorithm's soft updater: TorchRL's
     :class:`~torchrl.objectives.SoftUpdate` in one fused step,
     :class:`~cc_torchrl.objectives.ForeachSoftUpdate`, or SD3's pair by pair,
@@ -130,5 +131,5 @@ def build_target_updater(loss: ActorCriticLoss, updater_cfg) -> TargetNetUpdater
     :class:`~torchrl.objectives.HardUpdate` (``interval``). The ranges are the schema's."""
     cfg = _as_dict(updater_cfg)
     if cfg["name"] == "soft":
-        return spec_of(loss).target_updater(loss, tau=cfg["tau"])
+        return (spec or spec_of(loss)).target_updater(loss, tau=cfg["tau"])
     return HardUpdate(loss, value_network_update_interval=cfg["interval"])

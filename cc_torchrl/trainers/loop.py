@@ -407,16 +407,18 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
 
     if cfg.replay.storage == "memmap":  # scratch files of an earlier process; a checkpoint holds its own copy
         shutil.rmtree(run_dir / "replay_memmap", ignore_errors=True)
+    spec = spec_named(cfg.loss.name)
     loss = build_loss(cfg.loss, cfg.network, env, env_name=cfg.env.name).to(device)
-    policy = build_policy(loss, cfg.loss, env)
+    policy = build_policy(loss, cfg.loss, env, spec=spec)
     update = UpdateStep(
         loss,
-        build_optimizers(loss, cfg.optim),
-        build_target_updater(loss, cfg.target_updater),
+        build_optimizers(loss, cfg.optim, spec=spec),
+        build_target_updater(loss, cfg.target_updater, spec=spec),
         policy_delay=cfg.loss.policy_delay,
         max_grad_norm=cfg.optim.max_grad_norm,
         sequential=bool(cfg.loss.get("sequential", False)),
         compile=cfg.compile,
+        spec=spec,
     )
     buffer = make_replay_buffer(
         cfg.replay.name,
