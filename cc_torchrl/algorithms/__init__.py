@@ -10,7 +10,21 @@ from __future__ import annotations
 
 from cc_torchrl.algorithms.spec import AlgorithmSpec
 
-__all__ = ["ALGORITHMS", "AlgorithmSpec", "register", "spec_of", "spec_named"]
+__all__ = [
+    "ALGORITHMS",
+    "AlgorithmSpec",
+    "register",
+    "spec_of",
+    "spec_named",
+    "DDPG",
+    "TD3",
+    "SAC",
+    "SD3",
+    "DDPGLossConfig",
+    "TD3LossConfig",
+    "SACLossConfig",
+    "SD3LossConfig",
+]
 
 #: ``loss.name`` -> its spec, in registration order.
 ALGORITHMS: dict[str, AlgorithmSpec] = {}
@@ -59,5 +73,8 @@ def spec_of(loss) -> AlgorithmSpec:
                      f"{[s.loss_class.__name__ for s in ALGORITHMS.values()]}.")
 
 
-# the built-in algorithms register themselves on import
-from cc_torchrl.algorithms import ddpg, sac, sd3, td3  # noqa: E402,F401
+# the built-in algorithms register themselves on import, in this order
+from cc_torchrl.algorithms.ddpg import DDPG, DDPGLossConfig  # noqa: E402
+from cc_torchrl.algorithms.td3 import TD3, TD3LossConfig  # noqa: E402
+from cc_torchrl.algorithms.sac import SAC, SACLossConfig  # noqa: E402
+from cc_torchrl.algorithms.sd3 import SD3, SD3LossConfig  # noqa: E402

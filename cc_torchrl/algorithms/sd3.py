@@ -12,7 +12,7 @@ from cc_torchrl.configs.loss import LossConfig
 from cc_torchrl.configs.ranges import COUNT, NON_NEGATIVE, Range, ranged
 from cc_torchrl.objectives import PairSoftUpdate, SD3Loss, SD3Policy, sd3_beta
 
-__all__ = ["SD3LossConfig", "SD3", "DEFAULT_SD3_BETA"]
+__all__ = ["SD3LossConfig", "SD3"]
 
 log = logging.getLogger("cc_torchrl")
 

@@ -13,7 +13,6 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
-import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
@@ -24,11 +23,7 @@ from cc_torchrl.modules import make_deterministic_actor
 from cc_torchrl.objectives import ForeachSoftUpdate
 from cc_torchrl.objectives.common import ActorCriticLoss
 
-__all__ = ["AlgorithmSpec", "Term", "noisy_policy", "named_parameters"]
-
-#: One loss term a step optimizes: ``(optimizer name, loss, term name for errors)``.
-Term = tuple[str, torch.Tensor, str]
-
+__all__ = ["AlgorithmSpec", "noisy_policy", "named_parameters"]
 
 def named_parameters(loss: ActorCriticLoss, prefix: str) -> list[nn.Parameter]:
     """The loss's trainable parameters whose name starts with ``prefix``."""
@@ -64,7 +59,7 @@ def _deterministic_acting(loss: ActorCriticLoss, cfg: Mapping, env) -> TensorDic
     return noisy_policy(loss.actor_network, cfg, env)
 
 
-def _no_terms(loss, actor_metadata: dict, batch: TensorDictBase, optimizers: Mapping) -> tuple[list[Term], dict]:
+def _no_terms(loss, actor_metadata: dict, batch: TensorDictBase, optimizers: Mapping) -> tuple[list, dict]:
     return [], {}
 
 
@@ -92,7 +87,7 @@ class AlgorithmSpec:
         name: the ``loss=`` option and ``loss.name`` value.
         loss_class: the loss module.
         config: the ``loss`` group's schema (a :class:`~cc_torchrl.configs.loss.LossConfig`
-            subclass whose ``name`` defaults to :attr:`name`).
+            subclass whose ``name`` defaults to ``name``).
         make_actor: ``(obs_dim, action_spec, hidden_sizes=, activation=) -> actor``.
         acting_policy: ``(loss, loss_cfg, env) -> policy`` the collector acts with (exploration
             included; evaluation runs it deterministically).

@@ -6,7 +6,7 @@ from typing import Any
 
 from cc_torchrl.configs.errors import ConfigError
 
-__all__ = ["resolve_device", "device_problem"]
+__all__ = ["resolve_device"]
 
 
 def device_problem(name: Any) -> str | None:

@@ -4,7 +4,7 @@ Each dataclass is stored in Hydra's ``ConfigStore`` (see
 :func:`cc_torchrl.configs.register_configs`); every YAML option under ``conf/`` starts from one of them and only
 sets values, so a misspelt key or a wrong type fails when the config is composed.
 
-Every field also carries its range (``ranged(default, Range(...))``, :mod:`cc_torchrl.configs.ranges`);
+Every field also carries its range (``ranged(default, Range(...))``, ``cc_torchrl.configs.ranges``);
 OmegaConf does not run dataclass ``__post_init__`` on composition, so
 :func:`~cc_torchrl.configs.validation.validate` checks the composed config against these
 ranges, and then the keys that must agree with each other, before any work starts. The

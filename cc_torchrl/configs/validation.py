@@ -1,6 +1,6 @@
 """Validation of a composed config: every key against its range, then the keys that must agree.
 
-One place for each check: the ranges are the schemas' (:mod:`cc_torchrl.configs.schema`, the
+One place for each check: the ranges are the schemas' (``cc_torchrl.configs.schema``, the
 algorithms' loss schemas), the rules that tie keys together are here, and an algorithm's own
 rules are its spec's (:attr:`~cc_torchrl.algorithms.spec.AlgorithmSpec.rules`).
 """

@@ -48,7 +48,7 @@ class _Losses(Mapping):
 #: ``loss.name`` -> the loss class it builds.
 LOSSES: Mapping[str, type[ActorCriticLoss]] = _Losses()
 #: Keys of every ``loss`` group that configure the pipeline, not the loss constructor (an
-#: algorithm adds its own: :attr:`~cc_torchrl.algorithms.spec.AlgorithmSpec.pipeline_keys`).
+#: algorithm adds its own: ``AlgorithmSpec.pipeline_keys``).
 PIPELINE_LOSS_KEYS = frozenset({"name", "gamma", "policy_delay", "exploration_noise"})
 #: Constructor keys the built-in algorithms take in fractions of the action scale.
 NOISE_KEYS = ("policy_noise", "noise_clip")

@@ -3,9 +3,9 @@
 :func:`train` prepares a run -- validation, the environments, the parts the algorithm's spec
 declares, the :class:`~cc_torchrl.trainers.run_state.RunState` (restored on resume) -- and
 hands it to :class:`Run`, whose loop is one named step per line. The steps' helpers live in
-their own modules: signals (:mod:`~cc_torchrl.trainers.signals`), output files
-(:mod:`~cc_torchrl.trainers.outputs`), resume checks (:mod:`~cc_torchrl.trainers.resume`),
-progress (:mod:`~cc_torchrl.trainers.progress`), faults (:mod:`~cc_torchrl.trainers.faults`).
+their own modules: signals (``cc_torchrl.trainers.signals``), output files
+(``cc_torchrl.trainers.outputs``), resume checks (``cc_torchrl.trainers.resume``),
+progress (``cc_torchrl.trainers.progress``), faults (``cc_torchrl.trainers.faults``).
 
 Reliability, in the order a run meets it:
 

@@ -15,7 +15,7 @@ class RunState:
     """What a run has done so far, and the stateful parts that carry it.
 
     ``state_dict()`` is a checkpoint's state file; ``load_state_dict()`` restores a run from
-    it (the replay buffer is saved beside it, see :mod:`cc_torchrl.trainers.checkpoint`).
+    it (the replay buffer is saved beside it, see ``cc_torchrl.trainers.checkpoint``).
 
     Args:
         config: the run's resolved config, saved so that a resume can check and restore it.
@@ -41,8 +41,8 @@ class RunState:
     frames: int = 0
     resumed_from: int = 0
     credit: float = 0.0
-    curve: list[tuple[int, float, float]] = field(default_factory=list)
-    segments: list[dict] = field(default_factory=list)
+    curve: list = field(default_factory=list)
+    segments: list = field(default_factory=list)
     started: float = field(default_factory=time.perf_counter)
 
     @property

@@ -25,7 +25,7 @@ class TrainingInterrupted(Exception):
 
 
 class StopSignals:
-    """While active, SIGTERM and SIGINT only set :attr:`signum`; the loop stops between updates.
+    """While active, SIGTERM and SIGINT only set ``signum``; the loop stops between updates.
 
     A second SIGINT raises ``KeyboardInterrupt`` at once (Ctrl-C twice: stop without waiting).
     Signal handlers can only be installed from the main thread; elsewhere this does nothing.

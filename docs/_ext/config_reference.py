@@ -55,9 +55,40 @@ def conf_dir() -> Path:
     return Path(str(importlib.resources.files("cc_torchrl.conf")))
 
 
+def _schema_modules() -> list[str]:
+    """The modules that define a schema: the schema module, the loss base, each algorithm's file."""
+    modules = {SCHEMA_MODULE, "cc_torchrl.configs.loss"}
+    for schemas in schema.GROUP_SCHEMAS.values():
+        for cls in schemas.values():
+            for klass in cls.__mro__:
+                if dataclasses.is_dataclass(klass):
+                    modules.add(klass.__module__)
+    return sorted(modules)
+
+
 def _attr_docs() -> dict[tuple[str, str], str]:
-    docs = ModuleAnalyzer.for_module(SCHEMA_MODULE).find_attr_docs()
-    return {key: " ".join(line for line in lines if line).strip() for key, lines in docs.items()}
+    out = {}
+    for module in _schema_modules():
+        docs = ModuleAnalyzer.for_module(module).find_attr_docs()
+        out.update({key: " ".join(line for line in lines if line).strip() for key, lines in docs.items()})
+    return out
+
+
+def class_ref(cls: type) -> str:
+    """Where a schema class is documented: ``cc_torchrl.algorithms`` for the loss schemas, else ``cc_torchrl.configs``."""
+    package = "cc_torchrl.algorithms" if cls.__module__.startswith("cc_torchrl.algorithms") else "cc_torchrl.configs"
+    return f"{package}.{cls.__name__}"
+
+
+def _schema_of_entry(entry) -> str | None:
+    """The schema a YAML defaults entry extends: ``/schema/<group>/<name>@_here_`` (or the older ``base_<name>``)."""
+    if not isinstance(entry, str):
+        return None
+    if entry.startswith("base_"):
+        return entry[len("base_"):]
+    if entry.startswith("/schema/"):
+        return entry.split("@", 1)[0].rsplit("/", 1)[-1]
+    return None
 
 
 def meaning(cls: type, field: str, docs: dict[tuple[str, str], str]) -> str | None:
@@ -182,8 +213,8 @@ def yaml_option(path: Path) -> tuple[str | None, list[tuple[str, Any]], list[str
     base = None
     others = []
     for entry in defaults:
-        if isinstance(entry, str) and entry.startswith("base_"):
-            base = entry[len("base_"):]
+        if _schema_of_entry(entry) is not None:
+            base = _schema_of_entry(entry)
         elif entry != "_self_":
             others.append(entry if isinstance(entry, str) else ", ".join(f"{k}: {v}" for k, v in entry.items()))
     return base, _flatten(data), others
@@ -239,11 +270,11 @@ class ConfigGroup(_GeneratedRst):
         shared = next(iter(bases)) if len(schemas) > 1 and len(bases) == 1 else None
         if shared is not None:
             shared_names = {f.name for f in dataclasses.fields(shared)}
-            out += [f"Keys of every ``{group}`` option (:class:`~cc_torchrl.configs.{shared.__name__}`):", ""]
+            out += [f"Keys of every ``{group}`` option (:class:`~{class_ref(shared)}`):", ""]
             out += _table(header, schema_rows(shared, f"{group}.", docs), widths)
         for name, cls in schemas.items():
             only = None
-            title = f"Schema ``base_{name}`` (:class:`~cc_torchrl.configs.{cls.__name__}`)"
+            title = f"Schema ``schema/{group}/{name}`` (:class:`~{class_ref(cls)}`)"
             if shared is not None:
                 own = [f.name for f in dataclasses.fields(cls)
                        if f.name not in shared_names
@@ -268,7 +299,7 @@ class ConfigGroup(_GeneratedRst):
                                        cls.__name__, type="cc_config", subtype="schema")
             sets = ", ".join(f"``{group}.{k}={yaml_value(v)}``" for k, v in values) or "the schema's defaults"
             rows.append([
-                _literal(option), _literal(f"base_{base}") if base else "", sets, _plain(_comments(path)),
+                _literal(option), _literal(f"schema/{group}/{base}") if base else "", sets, _plain(_comments(path)),
             ])
         out += [f"YAML options in ``conf/{group}/``:", ""]
         out += _table(["option", "extends", "sets", "note"], rows, "14 16 35 35")
@@ -321,9 +352,10 @@ class ConfigSchema(_GeneratedRst):
     required_arguments = 1
 
     def lines(self) -> list[str]:
-        cls = getattr(schema, self.arguments[0], None)
+        loss_schemas = {c.__name__: c for c in schema.GROUP_SCHEMAS["loss"].values()}
+        cls = getattr(schema, self.arguments[0], None) or loss_schemas.get(self.arguments[0])
         if not dataclasses.is_dataclass(cls):
-            raise self.error(f"{self.arguments[0]!r} is not a schema of {SCHEMA_MODULE}")
+            raise self.error(f"{self.arguments[0]!r} is not a schema of {SCHEMA_MODULE} or an algorithm's loss schema")
         prefix, group = schema_group(cls)
         fields = dataclasses.fields(cls)
         nested = [f for f in fields if dataclasses.is_dataclass(field_default(f))]
