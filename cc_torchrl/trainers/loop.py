@@ -5,7 +5,8 @@ declares, the :class:`~cc_torchrl.trainers.run_state.RunState` (restored on resu
 hands it to :class:`Run`, whose loop is one named step per line. The steps' helpers live in
 their own modules: signals (``cc_torchrl.trainers.signals``), output files
 (``cc_torchrl.trainers.outputs``), resume checks (``cc_torchrl.trainers.resume``),
-progress (``cc_torchrl.trainers.progress``), faults (``cc_torchrl.trainers.faults``).
+progress (``cc_torchrl.trainers.progress``), faults (``cc_torchrl.trainers.faults``). The
+docs' architecture page draws the layers and the run state.
 
 Reliability, in the order a run meets it:
 

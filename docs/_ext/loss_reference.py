@@ -40,6 +40,7 @@ from tensordict import TensorDict
 import cc_torchrl.objectives as objectives
 from cc_torchrl.configs import GROUP_SCHEMAS
 from cc_torchrl.objectives.common import ActorCriticLoss
+from cc_torchrl.algorithms import ALGORITHMS
 from cc_torchrl.trainers.builders import NOISE_KEYS, PIPELINE_LOSS_KEYS
 from config_reference import field_default, yaml_value
 
@@ -293,7 +294,7 @@ class LossDefaults(_LossDirective):
         for name in config:
             if name in params:
                 continue
-            if name not in PIPELINE_LOSS_KEYS:
+            if name not in PIPELINE_LOSS_KEYS | ALGORITHMS[option].pipeline_keys:
                 logger.warning("loss reference: loss.%s is neither a %s argument nor a pipeline key",
                                name, cls.__name__, type="cc_loss", subtype="schema")
             note = PIPELINE_NOTES.get(name)

@@ -1,4 +1,4 @@
-"""The contract every cc_torchrl loss keeps (the docs' architecture page, "The loss contract").
+"""The contract every cc_torchrl loss keeps (docs/architecture.rst, "The loss contract").
 
 Each loss's test class inherits :class:`LossContract` and fills in ``make_loss`` and
 ``reference``; every test here then runs against that loss.
