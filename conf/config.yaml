@@ -1,7 +1,7 @@
 # cc-train's top-level config. Every group's options extend the group's typed schema
 # (cc_torchrl/configs/schema.py), so unknown keys and wrong types fail at compose time.
 defaults:
-  - base_config
+  - schema/config@_here_
   - loss: sac
   - env: pendulum
   - network: default
@@ -16,7 +16,36 @@ defaults:
 hydra:
   job:
     chdir: false
+  help:
+    app_name: cc-train
+    header: |
+      cc-train: off-policy continuous control (DDPG, TD3, SAC, SD3) on TorchRL.
+      Exit status: 0 done, 2 a bad config or environment (one line), 3 non-finite, 4 the environment
+      crashed or a worker died, 5 the output is not writable, 130 Ctrl-C.
+    footer: |
+      Examples: cc-train loss=td3 env=hopper | cc-train experiment=td3_paper env=halfcheetah |
+      cc-train -m loss=td3,sac seed=0,1,2 | cc-train resume=true hydra.run.dir=<the run's directory>
+      Use --hydra-help for Hydra's own flags.
+    # the groups to pick options from (the schemas' own groups are not options)
+    template: |
+      ${hydra.help.header}
+      == Configuration groups ==
+      Compose your configuration from those groups (group=option)
+
+      ${cc.groups:}
+      == Config ==
+      Override anything in the config (foo.bar=value)
+
+      $CONFIG
+
+      ${hydra.help.footer}
   callbacks:
     # refuses an output directory that cannot be written, in one line, before Hydra writes to it
     output_dir_check:
       _target_: cc_torchrl.train.OutputDirCheck
+    # on resume=true, what the run's .hydra/ held before Hydra wrote over it (the run keeps its own config)
+    resume_record:
+      _target_: cc_torchrl.train.ResumeRecord
+    # every job of a sweep runs; the failed ones are listed at the end, with exit status and directory
+    sweep_report:
+      _target_: cc_torchrl.train.SweepReport

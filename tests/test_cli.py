@@ -4,14 +4,15 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from tests.conftest import tiny
 
 
-def cc_train(*args, cwd, check=True):
-    env = {**os.environ, "HYDRA_FULL_ERROR": "0"}
+def cc_train(*args, cwd, check=True, env=None):
+    env = {**os.environ, "HYDRA_FULL_ERROR": "0", "OMP_NUM_THREADS": "1", **(env or {})}
     cmd = [sys.executable, "-m", "cc_torchrl.train", *args]
     result = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
     if check:
@@ -51,3 +52,114 @@ def test_multi_sync_collector(tmp_path):
     cc_train(*tiny(["collector=multi_sync", "collector.num_workers=2", "collector.total_frames=200"], "td3"),
              f"hydra.run.dir={run_dir}", cwd=tmp_path)
     assert json.loads((run_dir / "summary.json").read_text())["frames"] == 200
+
+
+# -- Hydra's conventions: compose-time errors, schemas, sweeps, presets, local environments -------
+
+COMPOSE_ERRORS = [
+    ("optim.lr=fast", "optim.lr='fast' is not supported; expected a number (Value 'fast' of type 'str' could not be "
+                      "converted to Float)."),
+    ("loss.gamma_=0.9", "loss.gamma_ is not a key of loss (SACLossConfig); expected one of name, gamma, "
+                        "loss_function, policy_delay, exploration_noise, num_qvalue_nets, alpha_init, min_alpha, "
+                        "max_alpha, fixed_alpha, target_entropy (did you mean loss.gamma?)."),
+    ("env=pendulm", "env='pendulm' is not an option of env; expected one of ant, halfcheetah, hopper, humanoid, "
+                    "inverted_pendulum, pendulum, pusher, reacher, walker2d (did you mean pendulum?)."),
+    ("env=base_env", "env='base_env' is not an option of env; expected one of ant, halfcheetah, hopper, humanoid, "
+                     "inverted_pendulum, pendulum, pusher, reacher, walker2d."),
+    ("seed=[1", "the override 'seed=[1' cannot be parsed (no viable alternative at input '[1'); expected key=value, "
+                "group=option, +key=value or ~key (a value with spaces or brackets in quotes)."),
+]
+
+
+@pytest.mark.parametrize("override, message", COMPOSE_ERRORS, ids=[c[0] for c in COMPOSE_ERRORS])
+def test_compose_errors_are_one_line(override, message):
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    from cc_torchrl.train import compose_error
+    from tests.conftest import compose_config
+
+    with pytest.raises(Exception) as caught:  # noqa: B017 - whatever Hydra raises, cc-train words it
+        if override.startswith("seed=["):
+            OverridesParser.create().parse_overrides([override])
+        compose_config([override])
+    assert compose_error(caught.value) == message
+
+
+def test_a_compose_error_exits_2_in_one_line(tmp_path):
+    run = tmp_path / "run"
+    result = cc_train("optim.lr=fast", f"hydra.run.dir={run}", cwd=tmp_path, check=False)
+    assert result.returncode == 2
+    assert result.stderr.splitlines() == ["cc-train: error: " + COMPOSE_ERRORS[0][1]]
+    assert not run.exists(), "nothing is written"
+    full = cc_train("env=pendulm", f"hydra.run.dir={run}", cwd=tmp_path, check=False,
+                    env={"HYDRA_FULL_ERROR": "1"})
+    assert full.returncode == 1 and "Traceback (most recent call last)" in full.stderr
+    assert "Could not find 'env/pendulm'" in full.stderr
+
+
+def test_schemas_are_not_options(tmp_path):
+    from hydra.core.config_store import ConfigStore
+
+    repo = ConfigStore.instance().repo
+    groups = [g for g in repo if g not in ("schema", "hydra") and isinstance(repo[g], dict)]
+    assert not [g for g in groups for name in repo[g] if name.startswith("base_")]
+    text = cc_train("--help", cwd=tmp_path).stdout
+    groups = [line.split(":")[0] for line in text.split("== Config ==")[0].splitlines() if ": " in line]
+    assert {"env", "loss", "experiment"} <= set(groups) and not [g for g in groups if g.startswith(("schema", "hydra"))]
+
+
+SWEEP = [o for o in tiny(["collector.total_frames=100", "collector.init_random_frames=50", "eval.episodes=0",
+                          "checkpoint.every=0"]) if not o.startswith("loss=")]
+
+
+@pytest.mark.parametrize("launcher", ["basic", "joblib"])
+def test_a_failing_job_does_not_stop_the_sweep(tmp_path, launcher):
+    sweep = tmp_path / "sweep"
+    result = cc_train("-m", f"hydra/launcher={launcher}", "loss=td3", "optim.lr=-1,1e-3", *SWEEP,
+                      f"hydra.sweep.dir={sweep}", cwd=tmp_path, check=False)
+    assert result.returncode == 2, result.stderr[-3000:]
+    assert json.loads((sweep / "1" / "summary.json").read_text())["frames"] == 100, "the job after the failed one ran"
+    assert not (sweep / "0" / "summary.json").exists()
+    lines = [line for line in result.stderr.splitlines() if line.startswith("cc-train: ")]
+    assert lines[-2:] == [
+        f"cc-train: job 0 (optim.lr=-1) failed with exit 2 in {sweep / '0'}: optim.lr=-1.0 is not supported; "
+        "expected a number > 0.",
+        "cc-train: error: 1 of 2 sweep jobs failed (job 0); exit 2, the first failed job's.",
+    ]
+
+
+@pytest.mark.parametrize("experiment", ["td3_paper", "sac_paper", "sd3_paper"])
+def test_presets_fit_their_warm_up_to_the_budget(experiment):
+    from cc_torchrl.configs import validate
+    from tests.conftest import compose_config
+
+    default = compose_config([f"experiment={experiment}"])  # Pendulum's 8,000 frames
+    assert default.collector.init_random_frames == 800
+    validate(default)
+    small = compose_config([f"experiment={experiment}", "collector.total_frames=2000"])
+    assert small.collector.init_random_frames == 200
+    validate(small)
+    assert compose_config([f"experiment={experiment}", "env=hopper"]).collector.init_random_frames == 10_000
+    chosen = compose_config([f"experiment={experiment}", "collector.init_random_frames=50"])
+    assert chosen.collector.init_random_frames == 50
+
+
+MYMOD = '''
+import gymnasium as gym
+
+gym.register("MyEnv-v0", entry_point="gymnasium.envs.classic_control.pendulum:PendulumEnv", max_episode_steps=50)
+'''
+
+
+def test_a_local_environment_module_with_the_cc_train_script(tmp_path):
+    (tmp_path / "mymod.py").write_text(MYMOD)
+    script = Path(sys.executable).with_name("cc-train")
+    run = tmp_path / "run"
+    env = {**os.environ, "HYDRA_FULL_ERROR": "0", "OMP_NUM_THREADS": "1"}
+    env.pop("PYTHONPATH", None)
+    result = subprocess.run([str(script), *tiny(["collector.total_frames=150", "eval.episodes=0",
+                                                 "checkpoint.every=0"], "td3"),
+                             "env.name=mymod:MyEnv-v0", f"hydra.run.dir={run}"],
+                            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert json.loads((run / "summary.json").read_text())["env"] == "mymod:MyEnv-v0"

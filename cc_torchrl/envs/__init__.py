@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import importlib
+import os
+import sys
 
 import gymnasium as gym
 import numpy as np
@@ -48,7 +50,7 @@ def env_spec(name: str) -> gym.envs.registration.EnvSpec:
     module, _, env_id = name.rpartition(":")
     if module:
         try:
-            importlib.import_module(module)
+            _import_env_module(module)
         except ImportError as err:
             raise EnvError(
                 f"env.name={name!r} is not a registered gymnasium environment ({_one_line(err)}); expected a "
@@ -60,12 +62,34 @@ def env_spec(name: str) -> gym.envs.registration.EnvSpec:
                 f"{_one_line(err)[:200]}); expected an importable module path such as 'my_package.envs'."
             ) from None
     try:
-        return gym.spec(env_id)
+        spec = gym.spec(env_id)
     except gym.error.Error as err:
         raise EnvError(
             f"env.name={name!r} is not a registered gymnasium environment ({_one_line(err)}); expected a "
             "gymnasium id such as 'Pendulum-v1' or 'my_package.envs:MyEnv-v0'."
         ) from None
+    if "mujoco" in str(spec.entry_point):  # before the model compiles: its warnings go through logging
+        import mujoco  # noqa: F401
+
+        from cc_torchrl.console import quiet_mujoco
+
+        quiet_mujoco()
+    return spec
+
+
+def _import_env_module(module: str) -> None:
+    """Import ``module`` of ``env.name=module:id``; a module that is not found is also looked for in the
+    current directory, as ``python -m`` would (the ``cc-train`` script's own directory is first on its
+    path, not the current one)."""
+    try:
+        importlib.import_module(module)
+    except ModuleNotFoundError as err:
+        here = os.getcwd()
+        top = module.split(".", 1)[0]
+        if err.name != top or any(os.path.abspath(p or os.curdir) == here for p in sys.path):
+            raise
+        sys.path.append(here)  # after the installed packages: a local file shadows none of them
+        importlib.import_module(module)
 
 
 def _check_spaces(name: str, action_space: gym.Space, observation_space: gym.Space) -> None:

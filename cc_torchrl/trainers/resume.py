@@ -10,37 +10,122 @@ from omegaconf import DictConfig, OmegaConf
 from cc_torchrl.configs.schema import ConfigError
 from cc_torchrl.trainers.checkpoint import CHECKPOINT_DIR, CheckpointDamaged, intact_checkpoint, read_state
 
-__all__ = ["resume_point", "check_resume", "check_frames_left"]
+__all__ = ["resume_point", "check_resume", "check_frames_left", "resumed_config", "is_free", "RESUME_FREE"]
 
 log = logging.getLogger("cc_torchrl")
 
 
-#: Groups a resumed run must share with its checkpoint: they define the networks, the
-#: optimizers' and the buffer's state, and the data; everything else may change on resume.
-_RESUME_GROUPS = ("loss", "network", "env", "replay", "target_updater", "optim", "seed")
-_RESUME_FREE = frozenset({"env.default_frames"})
+#: What a resumed run may change: settings that no saved state depends on (the learning rates, the
+#: reward scale, the budget and the collector, evaluation, logging, checkpoints, health checks, device,
+#: compile). Every other key (the loss, the networks, the environment, the replay buffer, the target
+#: updater, the seed, the batch size, the weight decay) is the checkpoint's, and a change is refused.
+RESUME_FREE = (
+    "optim.lr", "optim.actor_lr", "optim.critic_lr", "optim.alpha_lr", "optim.max_grad_norm", "optim.utd_ratio",
+    "env.reward_scale", "env.default_frames", "collector", "eval", "logger", "checkpoint", "health", "device",
+    "compile", "resume",
+)
+_FREE_TEXT = ("on resume only the learning rates, optim.max_grad_norm, optim.utd_ratio, env.reward_scale, the budget "
+              "and the collector, eval, logger, checkpoint, health, device and compile settings may change")
 
 
-def _flatten(node, prefix: str) -> dict:
+def is_free(key: str) -> bool:
+    """Whether a resumed run may change ``key`` (see :data:`RESUME_FREE`).
+
+    Examples:
+        >>> is_free("optim.lr"), is_free("eval.every"), is_free("optim.batch_size"), is_free("loss.gamma")
+        (True, True, False, False)
+    """
+    return any(key == free or key.startswith(free + ".") for free in RESUME_FREE)
+
+
+def _flatten(node, prefix: str = "") -> dict:
+    """``{dotted key: leaf}``; lists are leaves."""
     if isinstance(node, dict):
         out = {}
         for key, value in node.items():
-            out.update(_flatten(value, f"{prefix}.{key}"))
+            out.update(_flatten(value, f"{prefix}.{key}" if prefix else str(key)))
         return out
     return {prefix: node}
 
 
 def check_resume(saved: dict, cfg: DictConfig, path: Path) -> None:
-    now = OmegaConf.to_container(cfg, resolve=True)
-    for group in _RESUME_GROUPS:
-        old, new = _flatten(saved.get(group), group), _flatten(now.get(group), group)
-        for key in sorted(set(old) | set(new)):
-            if key not in _RESUME_FREE and old.get(key) != new.get(key):
-                raise ConfigError(
-                    f"resume=true with {key}={new.get(key)!r}, but {path} was trained with {key}={old.get(key)!r}; "
-                    "expected the same value (on resume only the collector, eval, logger, checkpoint, health, "
-                    "device and compile settings may change)."
-                )
+    """Refuse a config that differs from the checkpoint's in a key a resume may not change.
+
+    Raises:
+        ConfigError: one line naming the key, both values and what may change.
+    """
+    if not saved:
+        return
+    old, new = _flatten(saved), _flatten(OmegaConf.to_container(cfg, resolve=True))
+    for key in sorted(set(old) | set(new)):
+        if not is_free(key) and old.get(key) != new.get(key):
+            raise ConfigError(
+                f"resume=true with {key}={new.get(key)!r}, but {path} was trained with {key}={old.get(key)!r}; "
+                f"expected the same value ({_FREE_TEXT})."
+            )
+
+
+def _override_keys(overrides: list[str], composed: dict) -> list[tuple[str, str]]:
+    """``(override, key)`` for every leaf an override names: the key itself, or every leaf of the group it selects."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    out = []
+    for override in OverridesParser.create().parse_overrides(overrides):
+        key = override.key_or_group
+        if override.is_delete() or key == "resume" or key.startswith("hydra"):
+            continue
+        leaves = [k for k in composed if k == key or k.startswith(key + ".")]
+        out += [(override.input_line, leaf) for leaf in leaves]
+    return out
+
+
+def resumed_config(saved: dict, cfg: DictConfig, overrides: list[str], defaults: DictConfig, path: Path
+                   ) -> tuple[DictConfig, dict[str, tuple]]:
+    """The config a resumed run trains with: the checkpoint's (``saved``), with the keys the
+    ``overrides`` given now change applied where :func:`is_free` allows it.
+
+    Args:
+        saved: the checkpoint's config (a plain, resolved dict).
+        cfg: the config composed now (the defaults with ``overrides``).
+        overrides: the overrides given now (``resume=true`` and ``hydra.*`` are ignored).
+        defaults: the config composed without overrides: a key whose composed value differs from it
+            was changed by an override (a preset, ``experiment=...``, changes many).
+        path: the checkpoint, named in the errors.
+
+    Returns:
+        The config, and ``{key: (saved value, new value)}`` for every change applied.
+
+    Raises:
+        ConfigError: an override changes a key the checkpoint fixes (the first, in key order).
+    """
+    now = _flatten(OmegaConf.to_container(cfg, resolve=True))
+    base = _flatten(OmegaConf.to_container(defaults, resolve=True))
+    old = _flatten(saved)
+    named = _override_keys(overrides, now)
+    culprit = {key: line for line, key in named}
+    keys = {key for key in now if key in base and now[key] != base[key]} | set(culprit)
+    keys = {key for key in keys if not key.startswith("resume")}
+    missing = object()
+    applied = {}
+    for key in sorted(keys):
+        before, after = old.get(key, missing), now.get(key, missing)
+        if before == after or after is missing:
+            continue
+        if not is_free(key):
+            given = culprit.get(key) or next((line for line, k in named if k.split(".")[0] == key.split(".")[0]),
+                                             None) or " ".join(o for o in overrides if not o.startswith("resume"))
+            was = "not set" if before is missing else repr(before)
+            raise ConfigError(
+                f"resume=true but {given} sets {key}={after!r}, and {path} was trained with {key}={was}; expected "
+                f"no change to it ({_FREE_TEXT}; resume=false, or another hydra.run.dir, to start over)."
+            )
+        applied[key] = (None if before is missing else before, after)
+    merged = OmegaConf.create(saved)
+    for key, (_, after) in applied.items():
+        OmegaConf.update(merged, key, after, force_add=True)
+    OmegaConf.update(merged, "resume", True, force_add=True)
+    OmegaConf.set_struct(merged, True)
+    return merged, applied
 
 
 def resume_point(cfg: DictConfig, run_dir: Path) -> tuple[Path, dict]:

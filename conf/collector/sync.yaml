@@ -1,5 +1,5 @@
 defaults:
-  - base_collector
+  - /schema/collector/collector@_here_
   - _self_
 
 name: sync

@@ -1,5 +1,5 @@
 defaults:
-  - base_env
+  - /schema/env/env@_here_
   - _self_
 
 name: HalfCheetah-v5

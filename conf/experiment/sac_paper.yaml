@@ -11,4 +11,4 @@ optim:
   lr: 3e-4
   batch_size: 256
 collector:
-  init_random_frames: 10000
+  init_random_frames: ${cc.warmup:10000}  # the paper's 10k, or a tenth of a smaller budget

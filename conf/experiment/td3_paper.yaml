@@ -11,6 +11,6 @@ optim:
   lr: 1e-3
   batch_size: 100
 collector:
-  init_random_frames: 10000
+  init_random_frames: ${cc.warmup:10000}  # the paper's 10k, or a tenth of a smaller budget
 target_updater:
   tau: 0.005

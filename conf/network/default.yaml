@@ -1,5 +1,5 @@
 defaults:
-  - base_network
+  - /schema/network/network@_here_
   - _self_
 
 hidden_sizes: [256, 256]

@@ -1,5 +1,5 @@
 defaults:
-  - base_network
+  - /schema/network/network@_here_
   - _self_
 
 # the TD3, SD3 and DDPG papers' networks

@@ -1,3 +1,3 @@
 defaults:
-  - base_optim
+  - /schema/optim/optim@_here_
   - _self_

@@ -1,5 +1,5 @@
 defaults:
-  - base_replay
+  - /schema/replay/replay@_here_
   - _self_
 
 # Schaul et al. (2016), proportional variant

@@ -1,5 +1,5 @@
 defaults:
-  - base_target_updater
+  - /schema/target_updater/target_updater@_here_
   - _self_
 
 name: hard

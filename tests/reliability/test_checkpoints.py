@@ -160,11 +160,12 @@ def test_resume_with_other_model_settings_is_refused(tmp_path):
     train(compose_config(tiny(["collector.total_frames=150", "eval.episodes=0"], "td3")), tmp_path)
     before = names(tmp_path), (tmp_path / "summary.json").read_text()
     with pytest.raises(ConfigError) as caught:
-        train(compose_config(tiny(["resume=true", "optim.lr=0.001"], "td3")), tmp_path)
+        train(compose_config(tiny(["resume=true", "optim.batch_size=64"], "td3")), tmp_path)
     assert str(caught.value) == (
-        f"resume=true with optim.lr=0.001, but {tmp_path / CHECKPOINT_DIR / 'frames_000000000150'} was trained "
-        "with optim.lr=0.0003; expected the same value (on resume only the collector, eval, logger, checkpoint, "
-        "health, device and compile settings may change).")
+        f"resume=true with optim.batch_size=64, but {tmp_path / CHECKPOINT_DIR / 'frames_000000000150'} was trained "
+        "with optim.batch_size=32; expected the same value (on resume only the learning rates, optim.max_grad_norm, "
+        "optim.utd_ratio, env.reward_scale, the budget and the collector, eval, logger, checkpoint, health, device "
+        "and compile settings may change).")
     assert (names(tmp_path), (tmp_path / "summary.json").read_text()) == before
 
 
