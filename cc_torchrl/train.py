@@ -303,6 +303,11 @@ class _RunRecord:
         merged, applied = resumed_config(saved, cfg, now, defaults, path)
         for key, (old, new) in applied.items():
             log.info("resume: %s=%s (was %s)", key, _yaml_value(new), _yaml_value(old))
+        total = merged.collector.total_frames
+        total, key = (merged.env.default_frames, "env.default_frames") if total is None else (total, "collector.total_frames")
+        if int(state["frames"]) >= int(total):
+            log.warning("resume: the run already has its %s=%d frames; nothing to train (set a larger %s to train on)",
+                        key, total, key if key == "collector.total_frames" else "collector.total_frames")
         if self.dir is not None:
             (self.dir / "config.yaml").write_text(OmegaConf.to_yaml(merged))
         self.pending = {"time": datetime.now(timezone.utc).isoformat(timespec="seconds"),

@@ -47,11 +47,40 @@ def test_bad_override_fails_without_running(tmp_path, override):
     assert not (tmp_path / "run" / "summary.json").exists()
 
 
-def test_multi_sync_collector(tmp_path):
+def test_multi_sync_collector_and_a_clean_console(tmp_path):
+    """HalfCheetah in two worker processes: the console (not a terminal here) holds plain lines, none of
+    the dependencies' chatter, and ends with the result."""
     run_dir = tmp_path / "run"
-    cc_train(*tiny(["collector=multi_sync", "collector.num_workers=2", "collector.total_frames=200"], "td3"),
-             f"hydra.run.dir={run_dir}", cwd=tmp_path)
+    result = cc_train(*tiny(["collector=multi_sync", "collector.num_workers=2", "collector.total_frames=200",
+                             "env=halfcheetah"], "td3"), f"hydra.run.dir={run_dir}", cwd=tmp_path)
     assert json.loads((run_dir / "summary.json").read_text())["frames"] == 200
+    console = result.stdout + result.stderr
+    for chatter in ("\x1b[", "[torchrl][INFO]", "settotalmass", "FutureWarning", "Warning:"):
+        assert chatter not in console, chatter
+    assert "\x1b[" not in (run_dir / "train.log").read_text()
+    assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
+    assert result.stdout.splitlines()[-1].split(" - ", 1)[1].startswith("done: 200 frames in ")
+    assert sum(" fps " in line for line in result.stdout.splitlines()) >= 1
+
+
+def test_the_bar_shows_this_batch_s_evaluation_and_one_rate(monkeypatch):
+    import io
+    import time
+
+    from cc_torchrl.trainers.progress import Progress
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    screen = Terminal()
+    monkeypatch.setattr(sys, "stderr", screen)
+    progress = Progress(300, 0)
+    time.sleep(0.15)  # past tqdm's minimum refresh interval
+    progress.update(150, 150, -5.0)
+    progress.close()
+    last = [frame for frame in screen.getvalue().split("\r") if "150/300" in frame][-1]
+    assert "eval -5.0" in last and "fps" not in last and last.count("/s") == 1
 
 
 # -- Hydra's conventions: compose-time errors, schemas, sweeps, presets, local environments -------

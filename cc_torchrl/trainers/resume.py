@@ -107,7 +107,7 @@ def resumed_config(saved: dict, cfg: DictConfig, overrides: list[str], defaults:
     keys = {key for key in keys if not key.startswith("resume")}
     missing = object()
     applied = {}
-    for key in sorted(keys):
+    for key in sorted(keys, key=lambda k: (not k.endswith(".name"), k)):  # a group's choice first
         before, after = old.get(key, missing), now.get(key, missing)
         if before == after or after is missing:
             continue
