@@ -28,3 +28,5 @@ class LossConfig:
     loss_function: str = ranged("l2", OneOf(LOSS_FUNCTIONS))  #: critic distance: l2 | l1 | smooth_l1
     policy_delay: int = ranged(1, COUNT)  #: critic updates per actor (and target) update
     exploration_noise: float = ranged(0.1, NON_NEGATIVE)  #: Gaussian exploration std, fraction of the action scale
+    #: n-step returns (TorchRL's MultiStep on each collected batch; the bootstrap discounted by gamma^n); 1: TD(0)
+    n_step: int = ranged(1, COUNT)

@@ -101,6 +101,19 @@ def _consistency(cfg: DictConfig) -> str | None:
             f"expected a multiple of {c.num_workers}",
         ),
     ]
+    n_step = cfg.loss.get("n_step", 1)
+    rules += [
+        (
+            n_step > 1 and cfg.loss.gamma == 0,
+            f"loss.n_step={n_step} with loss.gamma=0 discounts every reward after the first away; expected "
+            "loss.gamma > 0, or loss.n_step=1",
+        ),
+        (
+            n_step > fpb,
+            f"loss.n_step={n_step} is longer than collector.frames_per_batch={fpb} (n-step windows stay within a "
+            f"batch); expected at most {fpb}",
+        ),
+    ]
     if cfg.loss.name in ALGORITHMS:
         rules += ALGORITHMS[cfg.loss.name].rules(cfg)  # what holds for this algorithm only
     return next((message for broken, message in rules if broken), None)

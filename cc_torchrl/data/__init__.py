@@ -12,7 +12,9 @@ from torchrl.data import (
     TensorDictReplayBuffer,
 )
 
-__all__ = ["make_replay_buffer", "anneal_priority_beta", "REPLAY_KINDS", "STORAGE_KINDS"]
+from cc_torchrl.data.nstep import NStepTransitions
+
+__all__ = ["make_replay_buffer", "anneal_priority_beta", "NStepTransitions", "REPLAY_KINDS", "STORAGE_KINDS"]
 
 #: Replay buffers ``replay.name`` can name.
 REPLAY_KINDS = ("uniform", "prioritized")

@@ -49,7 +49,7 @@ class _Losses(Mapping):
 LOSSES: Mapping[str, type[ActorCriticLoss]] = _Losses()
 #: Keys of every ``loss`` group that configure the pipeline, not the loss constructor (an
 #: algorithm adds its own: ``AlgorithmSpec.pipeline_keys``).
-PIPELINE_LOSS_KEYS = frozenset({"name", "gamma", "policy_delay", "exploration_noise"})
+PIPELINE_LOSS_KEYS = frozenset({"name", "gamma", "policy_delay", "exploration_noise", "n_step"})
 #: Constructor keys the built-in algorithms take in fractions of the action scale.
 NOISE_KEYS = ("policy_noise", "noise_clip")
 

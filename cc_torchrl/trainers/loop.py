@@ -44,7 +44,7 @@ from cc_torchrl.algorithms import spec_named
 from cc_torchrl.configs.devices import resolve_device
 from cc_torchrl.configs.errors import ConfigError
 from cc_torchrl.configs.validation import check_with_env, validate
-from cc_torchrl.data import anneal_priority_beta, make_replay_buffer
+from cc_torchrl.data import NStepTransitions, anneal_priority_beta, make_replay_buffer
 from cc_torchrl.envs import check_env, env_spec, make_env, observation_stats
 from cc_torchrl.trainers.builders import build_loss, build_optimizers, build_policy, build_target_updater
 from cc_torchrl.trainers.checkpoint import CheckpointDamaged, load_checkpoint, save_checkpoint
@@ -106,6 +106,9 @@ class Run:
         self.env, self.eval_env, self.policy, self.buffer, self.total = env, eval_env, policy, buffer, total
         # store what the loss reads (and the flags), not the policy's intermediate outputs
         self.stored_keys = {*state.loss.in_keys, ("next", "done"), ("next", "truncated")}
+        self.n_step = cfg.loss.get("n_step", 1)
+        if self.n_step > 1:  # the value estimator discounts an n-step transition's bootstrap by gamma^n
+            self.stored_keys.add("steps_to_next_obs")
         self.last_ckpt = {"path": str(resumed_from) if resumed_from is not None else None, "frames": state.frames}
         with writing(f"the logs under {run_dir}", self.last_ckpt):
             self.logger = make_logger(cfg, run_dir)
@@ -330,6 +333,7 @@ class Run:
             total_frames=remaining if remaining else fpb,
             init_random_frames=max(cfg.collector.init_random_frames - frames, 0),
             device=self.device,
+            postproc=NStepTransitions(gamma=cfg.loss.gamma, n_steps=self.n_step) if self.n_step > 1 else None,
         )
         try:
             if self.multi:

@@ -89,6 +89,7 @@ PIPELINE_NOTES = {
     "name": "which loss class",
     "gamma": "``make_value_estimator(gamma=...)``",
     "policy_delay": "``UpdateStep(policy_delay=...)``",
+    "n_step": "the collector's ``postproc``: :class:`~cc_torchrl.data.NStepTransitions` (TorchRL's ``MultiStep``)",
     "exploration_noise": "std of the acting policy's Gaussian noise (action scales)",
     "sequential": "``UpdateStep(sequential=...)``",
     "exploration": "the acting policy's noise: Gaussian or Ornstein-Uhlenbeck",
