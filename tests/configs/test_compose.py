@@ -53,9 +53,11 @@ def test_every_experiment_composes(experiment, env):
 
 
 def test_paper_presets_set_the_papers_values():
-    td3 = compose_config(["experiment=td3_paper"])
+    td3 = compose_config(["experiment=td3_paper", "env=halfcheetah"])
     assert list(td3.network.hidden_sizes) == [400, 300] and td3.optim.lr == 1e-3 and td3.optim.batch_size == 100
     assert td3.loss.policy_delay == 2 and td3.collector.init_random_frames == 10_000
+    # at a small budget the paper's warm-up shrinks to a tenth of it (8,000 frames on Pendulum)
+    assert compose_config(["experiment=td3_paper"]).collector.init_random_frames == 800
     sd3 = compose_config(["experiment=sd3_paper"])
     assert sd3.loss.beta is None and sd3.loss.sequential and sd3.loss.num_samples == 50
     ddpg = compose_config(["experiment=ddpg_paper"])
