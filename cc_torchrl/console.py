@@ -39,7 +39,7 @@ def _mujoco_warning(message: str) -> None:
 
 
 def quiet_mujoco() -> None:
-    """Route MuJoCo's warnings through :func:`logging` (the known-harmless ones dropped); once per
+    """Route MuJoCo's warnings through the ``cc_torchrl`` logger (the known-harmless ones dropped); once per
     process, and only where MuJoCo is already imported (nothing is imported for it).
 
     Examples:

@@ -50,7 +50,7 @@ from omegaconf import DictConfig, OmegaConf
 from cc_torchrl.configs import register_configs
 from cc_torchrl.configs.schema import ConfigError
 
-__all__ = ["main", "compose_error", "JobFailed", "OutputDirCheck", "ResumeRecord", "SweepReport"]
+__all__ = ["main", "run", "compose_error", "JobFailed"]
 
 log = logging.getLogger("cc_torchrl")
 
@@ -186,7 +186,7 @@ _PREVIOUS: dict[str, str] = {}
 
 class ResumeRecord(Callback):
     """Before Hydra writes ``.hydra/`` for a ``resume=true`` run: what the run's files hold, so that
-    the run keeps its own config and command line (see :class:`_RunRecord`)."""
+    the run keeps its own config and command line."""
 
     def on_run_start(self, config: DictConfig, **kwargs) -> None:
         _PREVIOUS.clear()
@@ -249,7 +249,7 @@ def _sweep_outcome() -> int | None:
 
 
 class JobFailed(Exception):
-    """A sweep job's error, already reported on its own line; its exit status is :attr:`code`."""
+    """A sweep job's error, already reported on its own line; its exit status is ``code``."""
 
     def __init__(self, code: int, message: str) -> None:
         super().__init__(code, message)
@@ -286,7 +286,9 @@ class _RunRecord:
         from cc_torchrl.trainers.resume import resume_point, resumed_config
 
         if self.dir is not None:  # the run's own files back, whatever happens next
-            first = _PREVIOUS.get(RUN_OVERRIDES) or _PREVIOUS.get("overrides.yaml")
+            kept = self.dir / RUN_OVERRIDES  # Hydra never writes it: a sweep's job has it too
+            first = _PREVIOUS.get(RUN_OVERRIDES) or (kept.read_text() if kept.is_file() else None) or _PREVIOUS.get(
+                "overrides.yaml")
             if first is not None:
                 (self.dir / RUN_OVERRIDES).write_text(first)
                 (self.dir / "overrides.yaml").write_text(first)

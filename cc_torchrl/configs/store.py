@@ -55,7 +55,8 @@ def _user_groups() -> str:
 
 def register_configs() -> None:
     """Store every schema in Hydra's ``ConfigStore`` (``schema/config`` and ``schema/<group>/<name>``),
-    and register the resolvers ``cc.warmup`` (:func:`warmup_frames`) and ``cc.groups``.
+    and register the resolvers ``cc.warmup`` (:func:`~cc_torchrl.configs.store.warmup_frames`) and
+    ``cc.groups``.
 
     Examples:
         >>> from hydra.core.config_store import ConfigStore

@@ -15,7 +15,7 @@ __all__ = ["resume_point", "check_resume", "check_frames_left", "resumed_config"
 log = logging.getLogger("cc_torchrl")
 
 
-#: What a resumed run may change: settings that no saved state depends on (the learning rates, the
+#: The keys a resumed run may change, the settings that no saved state depends on (the learning rates, the
 #: reward scale, the budget and the collector, evaluation, logging, checkpoints, health checks, device,
 #: compile). Every other key (the loss, the networks, the environment, the replay buffer, the target
 #: updater, the seed, the batch size, the weight decay) is the checkpoint's, and a change is refused.
