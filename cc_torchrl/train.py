@@ -294,7 +294,7 @@ class _RunRecord:
                 (self.dir / "overrides.yaml").write_text(first)
             if "config.yaml" in _PREVIOUS:
                 (self.dir / "config.yaml").write_text(_PREVIOUS["config.yaml"])
-        path, state = resume_point(cfg, run_dir)
+        path, state = resume_point(cfg, run_dir, warn=False)  # the loop names damaged ones, once
         saved = state.get("config") or (OmegaConf.to_container(OmegaConf.create(_PREVIOUS["config.yaml"]))
                                         if "config.yaml" in _PREVIOUS else None)
         if not saved:

@@ -128,10 +128,11 @@ def resumed_config(saved: dict, cfg: DictConfig, overrides: list[str], defaults:
     return merged, applied
 
 
-def resume_point(cfg: DictConfig, run_dir: Path) -> tuple[Path, dict]:
-    """The newest intact checkpoint and its state; the damaged newer ones are named in a warning."""
+def resume_point(cfg: DictConfig, run_dir: Path, *, warn: bool = True) -> tuple[Path, dict]:
+    """The newest intact checkpoint and its state; the damaged newer ones are named in a warning
+    (unless ``warn=False``: cc-train reads the run's config from it before the loop reads it again)."""
     path, skipped = intact_checkpoint(run_dir)
-    for bad, reason in skipped:
+    for bad, reason in skipped if warn else ():
         older = f"falling back to the older {path}" if path is not None else "no older checkpoint is intact"
         log.warning("checkpoint %s is damaged (%s): %s", bad, reason, older)
     if path is None:
