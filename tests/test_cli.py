@@ -1,5 +1,6 @@
 """cc-train as a user types it: a run, a joblib sweep, a bad override, the multi-process collector."""
 
+import dataclasses
 import json
 import os
 import subprocess
@@ -7,6 +8,7 @@ import sys
 from pathlib import Path
 
 import pytest
+from omegaconf import OmegaConf
 
 from tests.conftest import tiny
 
@@ -88,9 +90,8 @@ def test_the_bar_shows_this_batch_s_evaluation_and_one_rate(monkeypatch):
 COMPOSE_ERRORS = [
     ("optim.lr=fast", "optim.lr='fast' is not supported; expected a number (Value 'fast' of type 'str' could not be "
                       "converted to Float)."),
-    ("loss.gamma_=0.9", "loss.gamma_ is not a key of loss (SACLossConfig); expected one of name, gamma, "
-                        "loss_function, policy_delay, exploration_noise, num_qvalue_nets, alpha_init, min_alpha, "
-                        "max_alpha, fixed_alpha, target_entropy (did you mean loss.gamma?)."),
+    ("loss.gamma_=0.9", "loss.gamma_ is not a key of loss (SACLossConfig); expected one of {sac_keys} "
+                        "(did you mean loss.gamma?)."),
     ("env=pendulm", "env='pendulm' is not an option of env; expected one of ant, halfcheetah, hopper, humanoid, "
                     "inverted_pendulum, pendulum, pusher, reacher, walker2d (did you mean pendulum?)."),
     ("env=base_env", "env='base_env' is not an option of env; expected one of ant, halfcheetah, hopper, humanoid, "
@@ -111,7 +112,8 @@ def test_compose_errors_are_one_line(override, message):
         if override.startswith("seed=["):
             OverridesParser.create().parse_overrides([override])
         compose_config([override])
-    assert compose_error(caught.value) == message
+    sac_keys = ", ".join(f.name for f in dataclasses.fields(OmegaConf.get_type(compose_config([]).loss)))
+    assert compose_error(caught.value) == message.format(sac_keys=sac_keys)
 
 
 def test_a_compose_error_exits_2_in_one_line(tmp_path):
