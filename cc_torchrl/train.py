@@ -243,7 +243,8 @@ def _sweep_outcome() -> int | None:
         own = [o for o in r["overrides"] if o not in common]
         _report(f"job {r['num']} ({' '.join(own) or 'no overrides'}) failed with exit {r['code']} "
                 f"in {r['dir']}: {r['error']}", file_too=False)
-    _report(f"error: {len(failed)} of {len(records)} sweep jobs failed (job {', '.join(str(r['num']) for r in failed)}); "
+    numbers = ", ".join(str(r["num"]) for r in failed)
+    _report(f"error: {len(failed)} of {len(records)} sweep jobs failed (job {numbers}); "
             f"exit {failed[0]['code']}, the first failed job's.", file_too=False)
     return int(failed[0]["code"])
 
@@ -306,7 +307,8 @@ class _RunRecord:
         for key, (old, new) in applied.items():
             log.info("resume: %s=%s (was %s)", key, _yaml_value(new), _yaml_value(old))
         total = merged.collector.total_frames
-        total, key = (merged.env.default_frames, "env.default_frames") if total is None else (total, "collector.total_frames")
+        key = "env.default_frames" if total is None else "collector.total_frames"
+        total = merged.env.default_frames if total is None else total
         if int(state["frames"]) >= int(total):
             log.warning("resume: the run already has its %s=%d frames; nothing to train (set a larger %s to train on)",
                         key, total, key if key == "collector.total_frames" else "collector.total_frames")
