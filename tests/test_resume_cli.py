@@ -88,8 +88,6 @@ def test_resume_applies_what_may_change_and_repeats_of_the_same_settings(tmp_pat
     assert is_free("health.q_margin") and not is_free("target_updater.tau") and not is_free("seed")
 
 
-@pytest.mark.xfail(reason="the loop loads the optimizers' saved state, learning rates included, over the ones "
-                          "given now (trainers/loop.py sets them back after update.load_state_dict)", strict=False)
 def test_a_learning_rate_given_on_resume_is_the_one_trained_with(tmp_path):
     from omegaconf import OmegaConf
 

@@ -74,7 +74,13 @@ class RunState:
     def load_state_dict(self, state: dict) -> None:
         """Continue from ``state`` (a :meth:`state_dict`): this process starts a new segment."""
         self.loss.load_state_dict(state["loss"])
+        # the optimizers' moments are the checkpoint's, their learning rates the ones given now
+        # (a resume may change optim.lr and the like)
+        rates = {key: [group["lr"] for group in opt.param_groups] for key, opt in self.update.optimizers.items()}
         self.update.load_state_dict(state["update"])
+        for key, opt in self.update.optimizers.items():
+            for group, lr in zip(opt.param_groups, rates[key], strict=True):
+                group["lr"] = lr
         torch.set_rng_state(state["rng"])
         self.frames = self.resumed_from = state["frames"]
         self.curve = [tuple(point) for point in state["curve"]]
