@@ -15,6 +15,8 @@ def test_update_throughput_runs_every_contender_and_writes_its_table(tmp_path):
     result = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
     rows = [line for line in out.read_text().splitlines() if line.startswith("| ") and "---" not in line]
-    assert [row.split(" | ")[0] for row in rows] == ["| loss", "| DDPG", "| TD3", "| SAC", "| SD3"]
-    assert "plain PyTorch updates/s" in rows[0]
+    assert [row.split(" | ")[:2] for row in rows] == [["| loss", "modules"]] + [
+        [f"| {name}", shape] for shape in ("builders", "user") for name in ("DDPG", "TD3", "SAC", "SD3")]
+    assert "plain PyTorch updates/s" in rows[0] and "cc_torchrl generic updates/s" in rows[0]
+    assert "cc_torchrl unblocked updates/s" in rows[0]
     assert out.read_text().startswith("Command: `python -m benchmarks.update_throughput --rounds 1")

@@ -128,6 +128,7 @@ def ranged(default: Any = MISSING, check: Range | OneOf | Check | None = None, *
         factory: a default factory instead of ``default`` (lists).
 
     Examples:
+        >>> import dataclasses
         >>> @dataclass
         ... class Example:
         ...     tau: float = ranged(0.005, Range(0, 1, low_open=True))
