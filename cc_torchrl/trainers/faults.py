@@ -9,14 +9,18 @@ The training loop raises these; ``cc-train`` reports each as one line and exits 
 
 from __future__ import annotations
 
+import json
+import os
 import signal
 import threading
+from pathlib import Path
 
 import gymnasium as gym
 import torch
 from tensordict import TensorDictBase
 
-__all__ = ["NonFiniteDataError", "EnvCrashError", "WorkerDiedError", "OutputError", "find_non_finite", "env_call"]
+__all__ = ["NonFiniteDataError", "EnvCrashError", "WorkerDiedError", "OutputError", "find_non_finite", "env_call",
+           "WorkerEnvGuard", "worker_env_error"]
 
 
 def one_line(text) -> str:
@@ -49,16 +53,18 @@ class NonFiniteDataError(RuntimeError):
 class EnvCrashError(RuntimeError):
     """The environment raised in one of its calls; ``checkpoint`` holds the progress before that batch."""
 
-    def __init__(self, env: str, call: str, error: BaseException, frame: int, checkpoint: str | None,
+    def __init__(self, env: str, call: str, error: BaseException | str, frame: int, checkpoint: str | None,
                  emergency: bool) -> None:
         super().__init__(env, call, error, frame, checkpoint, emergency)
         self.env, self.call, self.error, self.frame = env, call, error, frame
         self.checkpoint, self.emergency = checkpoint, emergency
 
     def __str__(self) -> str:
+        # a worker's exception reaches the main process as its record: "Type: message"
+        cause = self.error if isinstance(self.error, str) else f"{type(self.error).__name__}: {one_line(self.error)}"
         return (
             f"env.name={self.env!r} raised in {self.call} after frame {self.frame} "
-            f"({type(self.error).__name__}: {one_line(self.error)[:300]}); {_kept(self.checkpoint, self.emergency)}. "
+            f"({cause[:300]}); {_kept(self.checkpoint, self.emergency)}. "
             "Fix the environment, then run again with resume=true to continue."
         )
 
@@ -142,6 +148,51 @@ def env_call(error: BaseException) -> str | None:
             found = f"{type(owner).__name__}.{frame.f_code.co_name}()"
         tb = tb.tb_next
     return found
+
+
+class WorkerEnvGuard:
+    """A collector worker's environment factory: an exception in the environment's step or reset is
+    recorded (the call and the error, one JSON file in ``record_dir``) and ends the worker quietly.
+
+    The main process then names the call from the record (:func:`worker_env_error`) instead of
+    the worker's traceback on the console.
+    """
+
+    def __init__(self, factory, record_dir: str | Path) -> None:
+        self.factory, self.record_dir = factory, Path(record_dir)
+
+    def __call__(self):
+        env = self.factory()
+        for name in ("_step", "_reset"):
+            setattr(env, name, self._guarded(getattr(env, name)))
+        return env
+
+    def _guarded(self, method):
+        record_dir = self.record_dir
+
+        def call(*args, **kwargs):
+            try:
+                return method(*args, **kwargs)
+            except Exception as err:  # noqa: BLE001 - the environment's own exceptions
+                record = {"call": env_call(err) or "a collector worker", "error": f"{type(err).__name__}: "
+                          f"{one_line(err)}"}
+                record_dir.mkdir(parents=True, exist_ok=True)
+                (record_dir / f"worker-{os.getpid()}.json").write_text(json.dumps(record))
+                os._exit(1)  # quietly: the main process reports it, in one line
+
+        return call
+
+
+def worker_env_error(record_dir: str | Path) -> tuple[str, str] | None:
+    """``(call, "Type: message")`` recorded by a worker's :class:`WorkerEnvGuard`, or ``None``."""
+    records = sorted(Path(record_dir).glob("worker-*.json")) if Path(record_dir).is_dir() else []
+    for path in records:
+        try:
+            record = json.loads(path.read_text())
+            return str(record["call"]), str(record["error"])
+        except (OSError, ValueError, KeyError):
+            continue
+    return None
 
 
 class WorkerWatch:

@@ -49,8 +49,8 @@ from cc_torchrl.envs import check_env, env_spec, make_env, observation_stats
 from cc_torchrl.trainers.builders import build_loss, build_optimizers, build_policy, build_target_updater
 from cc_torchrl.trainers.checkpoint import CheckpointDamaged, load_checkpoint, save_checkpoint
 from cc_torchrl.trainers.evaluation import evaluate, mean_std
-from cc_torchrl.trainers.faults import (EnvCrashError, NonFiniteDataError, OutputError, WorkerDiedError, WorkerWatch,
-                                        env_call, find_non_finite)
+from cc_torchrl.trainers.faults import (EnvCrashError, NonFiniteDataError, OutputError, WorkerDiedError, WorkerEnvGuard,
+                                        WorkerWatch, env_call, find_non_finite, worker_env_error)
 from cc_torchrl.trainers.health import HealthMonitor
 from cc_torchrl.trainers.outputs import (check_logger, make_logger, plot_curve, segment_summary, trim_csv_logs,
                                          write_json, writing)
@@ -114,6 +114,7 @@ class Run:
             self.logger = make_logger(cfg, run_dir)
         self.max_steps = cfg.env.max_episode_steps or env_spec(cfg.env.name).max_episode_steps or 1000
         self.multi = cfg.collector.name == "multi_sync"
+        self.worker_errors = run_dir / ".worker_errors"  # what a worker's environment raised (multi_sync)
         self.window: list = []
         frames = state.frames
         every_eval, every_ckpt = cfg.eval.every, cfg.checkpoint.every
@@ -150,6 +151,10 @@ class Run:
             except WorkerWatch.WorkerDied as died:
                 dead_workers = True
                 path, now = self.emergency_checkpoint()
+                recorded = worker_env_error(self.worker_errors)
+                if recorded is not None:  # the worker's environment raised: name its call
+                    raise EnvCrashError(self.cfg.env.name, recorded[0], recorded[1], self.state.frames, path,
+                                        now) from None
                 raise WorkerDiedError(died.worker + 1, self.cfg.collector.num_workers, died.pid, died.exitcode,
                                       self.state.frames, path, now) from None
             finally:
@@ -174,11 +179,14 @@ class Run:
             call = env_call(err)
             if call is None and not self.multi:
                 raise
-            if self.multi:
+            recorded = worker_env_error(self.worker_errors) if self.multi else None
+            if self.multi and recorded is None:
                 self.watch.check()  # a worker that died with it is reported as such
             path, now = self.emergency_checkpoint()
+            if recorded is not None:  # a worker's environment raised: its call, from its record
+                call, err = recorded
             raise EnvCrashError(self.cfg.env.name, call or "a collector worker", err, self.state.frames, path,
-                                now) from err
+                                now) from None
 
     def store(self, batch) -> None:
         """Check the batch for NaN and Inf, then add it to the replay buffer."""
@@ -337,8 +345,10 @@ class Run:
         )
         try:
             if self.multi:
-                factory = functools.partial(make_env, cfg.env.name, seed=cfg.seed,
-                                            observation_stats=self.state.observation_stats, **_env_kwargs(cfg))
+                shutil.rmtree(self.worker_errors, ignore_errors=True)
+                factory = WorkerEnvGuard(functools.partial(make_env, cfg.env.name, seed=cfg.seed,
+                                                           observation_stats=self.state.observation_stats,
+                                                           **_env_kwargs(cfg)), self.worker_errors)
                 with workers_ignore_stop_signals():
                     collector = MultiSyncCollector([factory] * cfg.collector.num_workers, self.policy, **kwargs)
             else:

@@ -50,6 +50,22 @@ def test_an_environment_that_raises_mid_run_writes_a_checkpoint_and_exits_4(tmp_
     assert not (run / "summary.json").exists()
 
 
+def test_an_environment_that_raises_in_a_collector_worker_is_named_in_one_line(tmp_path):
+    """collector=multi_sync: the worker records the call and ends quietly; the main process names it."""
+    run = tmp_path / "run"
+    name = f"tests.reliability.envs:{STEP_RAISES}"
+    result = run_cc_train(*tiny([f"env.name={name}", "collector=multi_sync", "collector.num_workers=2",
+                                 "collector.total_frames=1000", "checkpoint.every=100", "eval.episodes=0"], "td3"),
+                          f"hydra.run.dir={run}", cwd=tmp_path, timeout=180)
+    assert result.returncode == 4, result.stderr[-2000:]
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and "Traceback" not in result.stdout + result.stderr, result.stderr[-2000:]
+    assert lines[0].startswith(f"cc-train: error: env.name={name!r} raised in CrashingEnv.step() after frame ")
+    assert "(RuntimeError: simulator lost at step 230)" in lines[0]
+    frames = int(lines[0].split(" after frame ")[1].split()[0])
+    assert read_state(intact_checkpoint(run)[0])["frames"] == frames
+
+
 def test_a_killed_collector_worker_is_detected_within_seconds(tmp_path):
     run = tmp_path / "run"
     args = [*tiny(["collector=multi_sync", "collector.num_workers=2", "collector.total_frames=100000",
