@@ -8,6 +8,8 @@ name). The docs' architecture page shows a worked example.
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping
+
 from cc_torchrl.algorithms.spec import AlgorithmSpec
 
 __all__ = [
@@ -16,6 +18,7 @@ __all__ = [
     "register",
     "spec_of",
     "spec_named",
+    "RegistryView",
     "DDPG",
     "TD3",
     "SAC",
@@ -56,6 +59,27 @@ def spec_named(name: str) -> AlgorithmSpec:
         return ALGORITHMS[name]
     except KeyError:
         raise ValueError(f"algorithm name={name!r} is not registered; expected one of {sorted(ALGORITHMS)}.") from None
+
+
+class RegistryView(Mapping):
+    """``name -> getattr(spec, field)`` for every registered algorithm, live (it grows with the registry).
+
+    Examples:
+        >>> RegistryView("pairs")["sd3"]
+        2
+    """
+
+    def __init__(self, field: str) -> None:
+        self.field = field
+
+    def __getitem__(self, name: str):
+        return getattr(ALGORITHMS[name], self.field)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(ALGORITHMS)
+
+    def __len__(self) -> int:
+        return len(ALGORITHMS)
 
 
 def spec_of(loss) -> AlgorithmSpec:

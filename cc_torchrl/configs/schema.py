@@ -19,13 +19,13 @@ papers; the pipeline converts them to action units once, when it builds the loss
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
 from omegaconf import MISSING
 
-from cc_torchrl.algorithms import ALGORITHMS
+from cc_torchrl.algorithms import RegistryView
 from cc_torchrl.configs.devices import device_problem
 from cc_torchrl.configs.errors import ConfigError  # noqa: F401 (importable from here, as before)
 from cc_torchrl.configs.loss import LossConfig
@@ -48,19 +48,6 @@ __all__ = [
     "TrainConfig",
     "GROUP_SCHEMAS",
 ]
-
-
-class _LossSchemas(Mapping):
-    """``loss`` option name -> schema, read from the algorithm registry (so that it grows with it)."""
-
-    def __getitem__(self, name: str) -> type:
-        return ALGORITHMS[name].config
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(ALGORITHMS)
-
-    def __len__(self) -> int:
-        return len(ALGORITHMS)
 
 
 @dataclass
@@ -189,7 +176,7 @@ class TrainConfig:
 
 #: ``group -> {option schema name -> dataclass}``; every option is stored as ``base_<name>``.
 GROUP_SCHEMAS: dict[str, Mapping[str, type]] = {
-    "loss": _LossSchemas(),
+    "loss": RegistryView("config"),  # the algorithms' loss schemas, read from the registry
     "env": {"env": EnvConfig},
     "network": {"network": NetworkConfig},
     "replay": {"replay": ReplayConfig},

@@ -15,7 +15,7 @@ from tensordict.nn import TensorDictModuleBase
 from torchrl.objectives import HardUpdate
 from torchrl.objectives.utils import TargetNetUpdater
 
-from cc_torchrl.algorithms import ALGORITHMS, AlgorithmSpec, spec_named, spec_of
+from cc_torchrl.algorithms import AlgorithmSpec, RegistryView, spec_named, spec_of
 from cc_torchrl.envs import action_scale, observation_dim
 from cc_torchrl.modules import make_qvalue
 from cc_torchrl.objectives.common import ActorCriticLoss
@@ -32,21 +32,8 @@ __all__ = [
 
 
 
-class _Losses(Mapping):
-    """``loss.name`` -> the loss class it builds, read from the algorithm registry."""
-
-    def __getitem__(self, name: str) -> type[ActorCriticLoss]:
-        return ALGORITHMS[name].loss_class
-
-    def __iter__(self):
-        return iter(ALGORITHMS)
-
-    def __len__(self) -> int:
-        return len(ALGORITHMS)
-
-
 #: ``loss.name`` -> the loss class it builds.
-LOSSES: Mapping[str, type[ActorCriticLoss]] = _Losses()
+LOSSES: Mapping[str, type[ActorCriticLoss]] = RegistryView("loss_class")
 #: Keys of every ``loss`` group that configure the pipeline, not the loss constructor (an
 #: algorithm adds its own: ``AlgorithmSpec.pipeline_keys``).
 PIPELINE_LOSS_KEYS = frozenset({"name", "gamma", "policy_delay", "exploration_noise", "n_step"})

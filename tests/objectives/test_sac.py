@@ -7,7 +7,7 @@ from torchrl.objectives import SACLoss as TorchRLSACLoss
 
 from cc_torchrl.modules import make_tanh_normal_actor
 from cc_torchrl.objectives import SACLoss
-from tests.objectives.contract import LossContract, passes, seeded
+from tests.objectives.contract import LossContract, seeded
 from tests.objectives.helpers import (
     ACT_DIM,
     DEFAULT_KEYS,
