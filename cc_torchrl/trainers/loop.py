@@ -139,7 +139,7 @@ class Run:
                     if batch is None:
                         break
                     self.store(batch)
-                    self.update_networks()
+                    self.update_networks(batch.numel())
                     self.report()
                     if self.stop.signum is not None:
                         break
@@ -200,15 +200,14 @@ class Run:
         self.state.monitor.observe_rewards(flat["next", "reward"])
         self.buffer.extend(stored)
         self.state.frames += batch.numel()
-        self._n = batch.numel()
 
-    def update_networks(self) -> None:
-        """The updates the new frames have earned (``optim.utd_ratio`` per frame), stopping at a signal."""
+    def update_networks(self, new_frames: int) -> None:
+        """The updates the ``new_frames`` just stored have earned (``optim.utd_ratio`` each), stopping at a signal."""
         cfg, state = self.cfg, self.state
         if state.frames <= cfg.collector.init_random_frames or len(self.buffer) < cfg.optim.batch_size:
             return
         anneal_priority_beta(self.buffer, cfg.replay.beta, cfg.replay.beta_end, state.frames / self.total)
-        state.credit += self._n * cfg.optim.utd_ratio
+        state.credit += new_frames * cfg.optim.utd_ratio
         try:
             while state.credit >= 1 and self.stop.signum is None:
                 self.watch.check()
