@@ -9,7 +9,7 @@ from cc_torchrl.algorithms import register
 from cc_torchrl.algorithms.spec import AlgorithmSpec, named_parameters
 from cc_torchrl.configs.ranges import COUNT, ENTROPY, POSITIVE, Range, ranged
 from cc_torchrl.configs.loss import LossConfig
-from cc_torchrl.modules import make_tanh_normal_actor
+from cc_torchrl.modules import TanhNormalSampler, make_tanh_normal_actor
 from cc_torchrl.objectives import SACLoss
 
 __all__ = ["SACLossConfig", "SAC"]
@@ -27,7 +27,9 @@ class SACLossConfig(LossConfig):
 
 
 def _acting(loss: SACLoss, cfg, env):
-    return loss.actor_network  # explores by sampling its own distribution
+    # explores by sampling its own distribution: the actor's tanh-normal, drawn without
+    # building a distribution object per step (the same draws, the same live parameters)
+    return TanhNormalSampler.from_actor(loss.actor_network)
 
 
 def _groups(loss: SACLoss) -> dict:

@@ -13,13 +13,14 @@ from __future__ import annotations
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 
+import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
-from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule
+from torchrl.modules import OrnsteinUhlenbeckProcessModule
 
 from cc_torchrl.envs import action_scale
-from cc_torchrl.modules import make_deterministic_actor
+from cc_torchrl.modules import GaussianExploration, make_deterministic_actor
 from cc_torchrl.objectives import ForeachSoftUpdate
 from cc_torchrl.objectives.common import ActorCriticLoss
 
@@ -42,6 +43,9 @@ def noisy_policy(actor: TensorDictModuleBase, cfg: Mapping, env) -> TensorDictMo
 
     The noise scales are fractions of the action scale, converted here to action units per
     dimension; the noise acts only under ``ExplorationType.RANDOM`` (the collector's mode).
+    Gaussian noise is :class:`~cc_torchrl.modules.GaussianExploration` (the draws of TorchRL's
+    ``AdditiveGaussianModule``, without its spec checks on every step); OU noise is TorchRL's
+    :class:`~torchrl.modules.OrnsteinUhlenbeckProcessModule`.
     """
     spec, scale = env.action_spec, action_scale(env)
     if cfg.get("exploration", "gaussian") == "ou":
@@ -49,9 +53,9 @@ def noisy_policy(actor: TensorDictModuleBase, cfg: Mapping, env) -> TensorDictMo
             spec, theta=cfg["ou_theta"], sigma=cfg["ou_sigma"] * float(scale[0]), eps_init=1.0, eps_end=1.0
         )
     else:
-        sigma = float(cfg["exploration_noise"])
-        noise = AdditiveGaussianModule(spec, sigma_init=sigma, sigma_end=sigma, std=1.0)
-        noise.std = scale.clone()  # per-dimension standard deviation: sigma * scale
+        # standard deviation sigma * scale per dimension; sigma as the float32 number TorchRL's module held
+        sigma = torch.tensor(float(cfg["exploration_noise"]), dtype=torch.float32)
+        noise = GaussianExploration(spec.space.low, spec.space.high, sigma, scale)
     return TensorDictSequential(actor, noise)
 
 

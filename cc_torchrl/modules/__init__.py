@@ -16,9 +16,17 @@ from torch import nn
 from torchrl.data.tensor_specs import TensorSpec
 from torchrl.modules import MLP, ProbabilisticActor, TanhModule, TanhNormal, ValueOperator
 
+from cc_torchrl.modules.acting import GaussianExploration, TanhNormalSampler
 from cc_torchrl.objectives.common import action_bounds
 
-__all__ = ["ACTIVATIONS", "make_deterministic_actor", "make_tanh_normal_actor", "make_qvalue"]
+__all__ = [
+    "ACTIVATIONS",
+    "make_deterministic_actor",
+    "make_tanh_normal_actor",
+    "make_qvalue",
+    "GaussianExploration",
+    "TanhNormalSampler",
+]
 
 #: Activation names accepted by the builders (and by ``network.activation``).
 ACTIVATIONS: dict[str, type[nn.Module]] = {

@@ -1,0 +1,334 @@
+"""Lean acting modules: exploration written as a few tensor operations per step.
+
+The collector calls its policy once per frame, with a batch of one environment, so the
+per-call overhead of the modules matters as much as their arithmetic. TorchRL's
+:class:`~torchrl.modules.AdditiveGaussianModule` checks the action against its spec
+(``spec.is_in``) and projects it (``spec.project``) on every call, and a
+:class:`~torchrl.modules.ProbabilisticActor` builds a :class:`~torchrl.modules.TanhNormal`
+(a distribution and its transforms) on every call. The modules here do the same things as
+tensor expressions over bounds held as buffers:
+
+* :class:`GaussianExploration` adds Gaussian noise to an action and clamps it to the bounds;
+* :class:`TanhNormalSampler` draws SAC's tanh-squashed Gaussian action from the actor's
+  ``loc`` and ``scale`` (or acts with the tanh of ``loc``).
+
+Both draw their noise with the same call, in the same order, as the TorchRL modules they
+replace, so the same seed gives the same actions, bit for bit (``tests/modules``).
+"""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch import Tensor
+from torchrl.envs.utils import ExplorationType, exploration_type
+
+__all__ = ["GaussianExploration", "TanhNormalSampler"]
+
+
+def _as_tensor(name: str, value, owner: str, like: Tensor | None = None) -> Tensor:
+    """``value`` as a floating-point tensor (on ``like``'s device and dtype where given)."""
+    try:
+        if like is not None:
+            tensor = torch.as_tensor(value, dtype=like.dtype, device=like.device)
+        else:
+            tensor = torch.as_tensor(value)
+            if not tensor.dtype.is_floating_point:
+                tensor = tensor.to(torch.get_default_dtype())
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise ValueError(f"{owner}: {name}={value!r} is not supported; "
+                         f"expected a number or a tensor ({err}).") from None
+    return tensor.detach().clone()
+
+
+def _bounds(low, high, owner: str) -> tuple[Tensor, Tensor]:
+    """Checked ``(low, high)``: tensors of one shape, ``low < high`` in every dimension, no NaN."""
+    low = _as_tensor("low", low, owner)
+    high = _as_tensor("high", high, owner, like=low)
+    if low.dim() == 0:
+        raise ValueError(f"{owner}: low={low.tolist()!r} is not supported; expected one bound per action "
+                         "dimension (a tensor with at least one dimension).")
+    if low.shape != high.shape:
+        raise ValueError(f"{owner}: high has shape {tuple(high.shape)} and low {tuple(low.shape)}; "
+                         "expected one shape (one bound per action dimension).")
+    if bool(low.isnan().any()) or bool(high.isnan().any()):
+        raise ValueError(f"{owner}: low={low.tolist()!r}, high={high.tolist()!r} hold NaN; expected numbers.")
+    if not bool((low < high).all()):
+        raise ValueError(f"{owner}: low={low.tolist()!r} is not below high={high.tolist()!r} in every "
+                         "dimension; expected low < high.")
+    return low, high
+
+
+def _per_dimension(name: str, value, low: Tensor, owner: str, *, positive: bool) -> Tensor:
+    """``value`` (a number or a tensor broadcastable to ``low``), finite and ``>= 0`` (``> 0``)."""
+    tensor = _as_tensor(name, value, owner, like=low)
+    try:
+        fits = torch.broadcast_shapes(tensor.shape, low.shape) == low.shape
+    except RuntimeError:
+        fits = False
+    if not fits:
+        raise ValueError(f"{owner}: {name} has shape {tuple(tensor.shape)}; expected a number or a shape that "
+                         f"broadcasts to the bounds' {tuple(low.shape)}.")
+    bad = ~tensor.isfinite() | ((tensor <= 0) if positive else (tensor < 0))
+    if bool(bad.any()):
+        expected = "finite and > 0" if positive else "finite and >= 0"
+        raise ValueError(f"{owner}: {name}={tensor.tolist()!r} is not supported; expected values {expected}.")
+    return tensor
+
+
+def _powers_of_two(tensor: Tensor) -> bool:
+    """Whether every value is a power of two (multiplying by it is exact, barring overflow)."""
+    mantissa, _ = torch.frexp(tensor)
+    return bool((mantissa.abs() == 0.5).all())
+
+
+class GaussianExploration(TensorDictModuleBase):
+    """Gaussian exploration noise: ``clamp(action + sigma * scale * N(0, I), low, high)``.
+
+    It acts where ``torchrl.envs.utils.exploration_type()`` is ``RANDOM`` or ``None`` (a
+    collector's mode; the condition of TorchRL's
+    :class:`~torchrl.modules.AdditiveGaussianModule`); under ``DETERMINISTIC``, ``MODE`` and
+    ``MEAN`` the action is left as it is. The noise is drawn by ``torch.randn_like(action)``
+    and scaled by ``scale`` then ``sigma``, the draw and the order of
+    :class:`~torchrl.modules.AdditiveGaussianModule` with ``std=scale`` and
+    ``sigma_init=sigma_end=sigma``: the same seed gives the same float32 actions, bit for bit (where
+    ``scale`` or ``sigma`` holds only powers of two, 1 included, the two factors are folded
+    into one multiplication, which is then exact). Unlike that module it neither checks the
+    action against a spec nor anneals ``sigma``. The bounds, ``sigma`` and ``scale`` are
+    buffers: ``.to(device)`` moves them.
+
+    Args:
+        low: the lower action bound per dimension (a tensor of the action's trailing shape).
+        high: the upper bound, of ``low``'s shape, above it in every dimension; either bound
+            may be infinite.
+        sigma: the noise's standard deviation in units of ``scale``, ``>= 0``: a number or a
+            tensor broadcastable to the bounds.
+        scale: the unit of ``sigma`` per dimension (``> 0``; for instance half the action
+            range); ``None``: 1.
+
+    Keyword Args:
+        action_key: the key the action is read from and written to.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
+        >>> noise = GaussianExploration(-torch.ones(2), torch.ones(2), sigma=0.1)
+        >>> td = TensorDict({"action": torch.tensor([0.0, 0.99])}, [])
+        >>> with set_exploration_type(ExplorationType.RANDOM):
+        ...     noisy = noise(td.clone())["action"]
+        >>> bool((noisy.abs() <= 1).all()) and not torch.equal(noisy, td["action"])
+        True
+        >>> with set_exploration_type(ExplorationType.DETERMINISTIC):
+        ...     noise(td.clone())["action"]
+        tensor([0.0000, 0.9900])
+    """
+
+    def __init__(self, low, high, sigma, scale=None, *, action_key: NestedKey = "action") -> None:
+        owner = type(self).__name__
+        low, high = _bounds(low, high, owner)
+        sigma = _per_dimension("sigma", sigma, low, owner, positive=False)
+        scale = _per_dimension("scale", 1.0 if scale is None else scale, low, owner, positive=True)
+        super().__init__()
+        self.action_key = action_key
+        self.in_keys = [action_key]
+        self.out_keys = [action_key]
+        self.register_buffer("low", low)
+        self.register_buffer("high", high)
+        self.register_buffer("sigma", sigma)
+        self.register_buffer("scale", scale)
+        #: ``scale * sigma`` per dimension: the noise's standard deviation in action units
+        self.register_buffer("std", torch.broadcast_to(scale * sigma, low.shape).clone())
+        # one multiplication where it equals the two (a factor that is a power of two is exact)
+        self._folded = _powers_of_two(scale) or _powers_of_two(sigma)
+
+    def extra_repr(self) -> str:
+        return f"action_key={self.action_key!r}, std={self.std.tolist()}"
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write the noisy action into ``tensordict`` (under ``RANDOM`` or no exploration type)."""
+        mode = exploration_type()
+        if mode is ExplorationType.RANDOM or mode is None:
+            action = tensordict.get(self.action_key)
+            noise = torch.randn_like(action)
+            if self._folded:
+                noise.mul_(self.std)
+            else:
+                noise.mul_(self.scale).mul_(self.sigma)
+            tensordict.set(self.action_key, torch.clamp(noise.add_(action), self.low, self.high))
+        return tensordict
+
+
+class TanhNormalSampler(TensorDictModuleBase):
+    r"""SAC's acting step: the tanh-squashed Gaussian action, without a distribution object.
+
+    ``head`` (the module of a tanh-normal :class:`~torchrl.modules.ProbabilisticActor` that
+    writes ``loc`` and ``scale``) runs first; then, with :math:`m = (\text{high} +
+    \text{low}) / 2` and :math:`h = (\text{high} - \text{low}) / 2`,
+
+    * where ``torchrl.envs.utils.exploration_type()`` is ``RANDOM``:
+      :math:`a = m + h \tanh(\text{loc} + \text{scale}\,\epsilon)`,
+      :math:`\epsilon \sim \mathcal N(0, I)`;
+    * otherwise: :math:`a = m + h \tanh(\text{loc})`, the ``deterministic_sample`` of
+      TorchRL's :class:`~torchrl.modules.TanhNormal`;
+    * with no exploration type set, ``default_interaction_type`` decides, as it does for the
+      actor (``DETERMINISTIC`` by default).
+
+    The tanh is clamped to :math:`\pm(1 - r)`, with :math:`r` the resolution of the dtype
+    (``1e-6`` for float32), as TanhNormal's safe tanh clamps it, and :math:`m + h\,\cdot` is
+    skipped for bounds of :math:`\pm 1`, as TanhNormal skips it. The noise is one
+    ``torch.randn_like(loc)``, the draw of TanhNormal's ``rsample``: the same seed gives the
+    ProbabilisticActor's actions, bit for bit. Where TanhNormal has no closed form (``MODE``
+    raises, ``MEAN`` averages a thousand draws) this module acts deterministically. It writes
+    ``loc``, ``scale`` and the action, no log-probability.
+
+    It runs ``head`` itself, not a copy: it acts with the parameters being trained, and a
+    collector that syncs the weights of its policy syncs ``head``'s.
+
+    Args:
+        head: the module writing ``loc`` and ``scale`` (``actor.module[0]`` of the actor that
+            :func:`~cc_torchrl.modules.make_tanh_normal_actor` builds).
+        low: the lower action bound per dimension.
+        high: the upper bound, of ``low``'s shape, finite and above it in every dimension.
+
+    Keyword Args:
+        loc_key: where ``head`` writes the location.
+        scale_key: where ``head`` writes the scale.
+        action_key: where the action is written.
+        default_interaction_type: the mode used when no exploration type is set.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.data import Bounded
+        >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
+        >>> from cc_torchrl.modules import make_tanh_normal_actor
+        >>> actor = make_tanh_normal_actor(3, Bounded(-torch.ones(2), torch.ones(2), (2,)), hidden_sizes=(8,))
+        >>> sampler = TanhNormalSampler.from_actor(actor)
+        >>> td = TensorDict({"observation": torch.randn(5, 3)}, [5])
+        >>> with set_exploration_type(ExplorationType.DETERMINISTIC):
+        ...     torch.equal(sampler(td.clone())["action"], actor(td.clone())["action"])
+        True
+        >>> with set_exploration_type(ExplorationType.RANDOM):
+        ...     _ = torch.manual_seed(0); ours = sampler(td.clone())["action"]
+        ...     _ = torch.manual_seed(0); theirs = actor(td.clone())["action"]
+        >>> torch.equal(ours, theirs)
+        True
+    """
+
+    def __init__(
+        self,
+        head: TensorDictModuleBase,
+        low,
+        high,
+        *,
+        loc_key: NestedKey = "loc",
+        scale_key: NestedKey = "scale",
+        action_key: NestedKey = "action",
+        default_interaction_type: ExplorationType = ExplorationType.DETERMINISTIC,
+    ) -> None:
+        owner = type(self).__name__
+        if not isinstance(head, TensorDictModuleBase):
+            raise ValueError(f"{owner}: head={type(head).__name__} is not supported; expected a tensordict "
+                             "module (a TensorDictModuleBase) writing the location and the scale.")
+        missing = [key for key in (loc_key, scale_key) if key not in list(head.out_keys)]
+        if missing:
+            raise ValueError(f"{owner}: head writes {list(head.out_keys)}, not {missing}; expected its out_keys to "
+                             f"hold loc_key={loc_key!r} and scale_key={scale_key!r}.")
+        low, high = _bounds(low, high, owner)
+        if not bool((low.isfinite() & high.isfinite()).all()):
+            raise ValueError(f"{owner}: low={low.tolist()!r}, high={high.tolist()!r} are not all finite; "
+                             "expected finite bounds (the tanh maps onto [low, high]).")
+        try:
+            default_interaction_type = ExplorationType(default_interaction_type)
+        except ValueError:
+            raise ValueError(f"{owner}: default_interaction_type={default_interaction_type!r} is not supported; "
+                             f"expected one of {[m.name for m in ExplorationType]}.") from None
+        super().__init__()
+        self.head = head
+        self.loc_key, self.scale_key, self.action_key = loc_key, scale_key, action_key
+        self.default_interaction_type = default_interaction_type
+        self.in_keys = list(head.in_keys)
+        self.out_keys = [*head.out_keys, action_key]
+        self.register_buffer("low", low)
+        self.register_buffer("high", high)
+        self.register_buffer("mid", (high + low) / 2)
+        self.register_buffer("half_width", (high - low) / 2)
+        # TanhNormal adds its affine map only for bounds other than +-1
+        self._affine = not (bool((low == -1).all()) and bool((high == 1).all()))
+        self._limits: dict[torch.dtype, float] = {}
+
+    @classmethod
+    def from_actor(cls, actor: TensorDictModuleBase) -> TanhNormalSampler:
+        """The sampler of a tanh-normal :class:`~torchrl.modules.ProbabilisticActor`.
+
+        ``actor`` is a probabilistic sequence of two modules -- a head writing the
+        distribution's ``loc`` and ``scale``, then a module drawing from a
+        :class:`~torchrl.modules.TanhNormal` with default options (``tanh_loc=False``,
+        ``safe_tanh=True``) -- as :func:`~cc_torchrl.modules.make_tanh_normal_actor` builds it.
+        The bounds, keys and ``default_interaction_type`` are the actor's; its head is shared,
+        not copied.
+        """
+        from torchrl.modules import TanhNormal
+
+        owner = f"{cls.__name__}.from_actor"
+        modules = list(getattr(actor, "module", None) or [])
+        prob = modules[-1] if len(modules) == 2 else None
+        if prob is None or not hasattr(prob, "distribution_class"):
+            raise ValueError(f"{owner}: actor={type(actor).__name__} is not supported; expected a probabilistic "
+                             "actor of two modules (a head writing loc and scale, then the distribution's).")
+        if prob.distribution_class is not TanhNormal:
+            raise ValueError(f"{owner}: the actor's distribution_class={prob.distribution_class.__name__} is not "
+                             "supported; expected torchrl.modules.TanhNormal.")
+        kwargs = dict(prob.distribution_kwargs)
+        low, high = kwargs.pop("low", -1.0), kwargs.pop("high", 1.0)
+        defaults = {"tanh_loc": False, "safe_tanh": True}
+        changed = {k: kwargs[k] for k, v in defaults.items() if k in kwargs and kwargs[k] != v}
+        if changed or set(kwargs) - set(defaults) - {"upscale", "event_dims"}:
+            raise ValueError(f"{owner}: the actor's distribution_kwargs={prob.distribution_kwargs!r} are not "
+                             f"supported; expected only low, high and the defaults {defaults}.")
+        if getattr(prob, "num_samples", None) is not None:
+            raise ValueError(f"{owner}: the actor draws num_samples={prob.num_samples}; expected one draw per call.")
+        params = dict(zip(prob.dist_keys, prob.in_keys, strict=True))
+        if set(params) != {"loc", "scale"} or len(prob.out_keys) != 1:
+            raise ValueError(f"{owner}: the actor reads {params} and writes {list(prob.out_keys)}; expected "
+                             "loc and scale in, one action out.")
+        if not isinstance(low, Tensor) and not isinstance(high, Tensor):
+            raise ValueError(f"{owner}: the actor's bounds low={low!r}, high={high!r} are numbers; expected one "
+                             "bound per action dimension (tensors), as make_tanh_normal_actor passes them.")
+        if not isinstance(low, Tensor):
+            low = torch.full_like(high, float(low))
+        if not isinstance(high, Tensor):
+            high = torch.full_like(low, float(high))
+        return cls(modules[0], low, high, loc_key=params["loc"], scale_key=params["scale"],
+                   action_key=prob.out_keys[0], default_interaction_type=prob.default_interaction_type)
+
+    def extra_repr(self) -> str:
+        return (f"action_key={self.action_key!r}, low={self.low.tolist()}, high={self.high.tolist()}, "
+                f"default_interaction_type={self.default_interaction_type.name}")
+
+    def _limit(self, dtype: torch.dtype) -> float:
+        limit = self._limits.get(dtype)
+        if limit is None:
+            limit = self._limits[dtype] = 1.0 - torch.finfo(dtype).resolution
+        return limit
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Write ``loc``, ``scale`` and the action into ``tensordict``."""
+        tensordict = self.head(tensordict)
+        loc = tensordict.get(self.loc_key)
+        mode = exploration_type()
+        if mode is None:
+            mode = self.default_interaction_type
+        if mode is ExplorationType.RANDOM:
+            pre = torch.randn_like(loc).mul_(tensordict.get(self.scale_key)).add_(loc)
+        else:
+            pre = loc
+        limit = self._limit(loc.dtype)
+        action = pre.tanh().clamp(-limit, limit)
+        if self._affine:
+            action = (self.half_width * action).add_(self.mid)
+        tensordict.set(self.action_key, action)
+        return tensordict
