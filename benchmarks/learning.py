@@ -1,16 +1,24 @@
 """Learning benchmark: the four losses on fixed budgets and seeds, through cc-train itself.
 
 Each run is ``cc-train loss=<loss> env.name=<env> collector.total_frames=<budget> seed=<s>``
-in its own process; the script gathers every ``summary.json`` and evaluation curve and writes
+(or ``experiment=<loss>_paper`` with ``--paper``) in its own process, or, with ``--impl sb3``,
+Stable-Baselines3 at the same preset's settings (:mod:`benchmarks.sb3_baseline`). After every
+run the script merges its ``summary.json`` and evaluation curve into
 
-* ``<out>/learning.md``   a table: final and best evaluation return, wall time, frames/s;
-* ``<out>/learning.json`` the same numbers, and the curves;
+* ``<out>/learning.json`` every run so far (earlier invocations' runs are kept);
+* ``<out>/learning.md``   the table: final and best evaluation return per group, next to the
+  Stable-Baselines3 figure and the published one where there is one;
 * ``<out>/learning.png``  evaluation return against frames, one panel per environment.
 
-Not a test: it takes minutes to hours. Run from the repository root, for example::
+A run's group is its environment, loss, ``--tag`` (for variants such as ``loss.n_step=3``) and
+implementation. Not a test: it takes minutes to hours. Run from the repository root, e.g.::
 
-    python -m benchmarks.learning --out benchmarks/results            # the defaults below
-    python -m benchmarks.learning --losses sac td3 --envs Pendulum-v1 --seeds 0 1 2 --jobs 2
+    python -m benchmarks.learning --out benchmarks/results            # Pendulum, InvertedPendulum
+    python -m benchmarks.learning --paper --losses td3 sac --envs HalfCheetah-v5 Hopper-v5 \
+        --frames 100000 --seeds 0 1 --jobs 2
+    python -m benchmarks.learning --paper --impl sb3 --losses td3 --envs Hopper-v5 --frames 100000
+    python -m benchmarks.learning --paper --losses td3 --envs Hopper-v5 --frames 100000 \
+        --tag n_step=3 -- loss.n_step=3
 """
 
 from __future__ import annotations
@@ -23,19 +31,51 @@ import math
 import os
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 DEFAULT_BUDGETS = {"Pendulum-v1": 8_000, "InvertedPendulum-v5": 10_000}
 
+#: published mean evaluation return at 100k environment steps, and where it comes from
+PUBLISHED_100K = {
+    ("HalfCheetah-v5", "td3"): (5514, "TD3 authors' curves, 10 seeds, v1"),
+    ("Hopper-v5", "td3"): (659, "TD3 authors' curves, 10 seeds, v1"),
+    ("HalfCheetah-v5", "sd3"): (6670, "SD3 authors' result files, 5 seeds, v2"),
+    ("Hopper-v5", "sd3"): (1370, "SD3 authors' result files, 5 seeds, v2"),
+}
 
-def run_one(loss: str, env: str, frames: int, seed: int, out: Path, extra: list[str], threads: int | None) -> dict:
-    run_dir = out / "runs" / f"{env}_{loss}_seed{seed}"
-    cmd = [
-        sys.executable, "-m", "cc_torchrl.train", f"loss={loss}", f"env.name={env}",
-        f"collector.total_frames={frames}", f"seed={seed}", f"eval.every={max(frames // 8, 1)}",
-        "checkpoint.every=0", f"hydra.run.dir={run_dir}", *extra,
-    ]
+
+def run_key(r: dict) -> tuple:
+    return (r["env"], r["loss"], r.get("tag", ""), r.get("impl", "cc_torchrl"), r["seed"])
+
+
+def read_curve(run_dir: Path) -> list[tuple[int, float]]:
+    with open(run_dir / "logs" / "scalars" / "eval" / "return_mean.csv") as f:
+        return [(int(float(r[0])), float(r[1])) for r in csv.reader(f)]
+
+
+def run_one(job: dict, out: Path, extra: list[str], threads: int | None) -> dict:
+    """One training run in its own process; its summary with the curve, command and process time."""
+    impl, loss, env, frames, seed, tag = (job[k] for k in ("impl", "loss", "env", "frames", "seed", "tag"))
+    name = f"{env}_{loss}{'_' + tag.replace('=', '') if tag else ''}_seed{seed}"
+    run_dir = out / "runs" / (name if impl == "cc_torchrl" else f"{impl}_{name}")
+    eval_every = job["eval_every"] or max(frames // 8, 1)
+    if impl == "cc_torchrl":
+        preset = [f"experiment={loss}_paper"] if job["paper"] else [f"loss={loss}"]
+        cmd = [
+            sys.executable, "-m", "cc_torchrl.train", *preset, f"env.name={env}",
+            f"collector.total_frames={frames}", f"seed={seed}", f"eval.every={eval_every}",
+            f"eval.episodes={job['episodes']}", "checkpoint.every=0", "checkpoint.final=false", f"hydra.run.dir={run_dir}", *extra,
+        ]
+        shown = "cc-train " + " ".join(a for a in cmd[3:] if not a.startswith("hydra.run.dir="))
+    else:
+        cmd = [
+            sys.executable, "-m", "benchmarks.sb3_baseline", f"--algo={loss}", f"--env={env}",
+            f"--frames={frames}", f"--seed={seed}", f"--eval-every={eval_every}",
+            f"--episodes={job['episodes']}", f"--out={run_dir}",
+        ]
+        shown = "python -m " + " ".join(cmd[2:-1])
     env_vars = dict(os.environ)
     if threads:
         env_vars.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
@@ -44,29 +84,49 @@ def run_one(loss: str, env: str, frames: int, seed: int, out: Path, extra: list[
     if result.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{result.stderr[-4000:]}")
     summary = json.loads((run_dir / "summary.json").read_text())
-    curve_file = run_dir / "logs" / "scalars" / "eval" / "return_mean.csv"
-    with open(curve_file) as f:
-        summary["curve"] = [(int(float(r[0])), float(r[1])) for r in csv.reader(f)]
-    summary["process_s"] = round(time.perf_counter() - start, 1)
-    summary["command"] = "cc-train " + " ".join(cmd[3:])
+    summary.update(curve=read_curve(run_dir), process_s=round(time.perf_counter() - start, 1), command=shown,
+                   impl=impl, tag=tag, seed=seed, loss=loss, env=env)
     return summary
 
 
+def mean_std(values: list[float]) -> tuple[float, float]:
+    mean = sum(values) / len(values)
+    return mean, math.sqrt(sum((x - mean) ** 2 for x in values) / len(values))
+
+
 def write_table(results: list[dict], path: Path) -> str:
-    rows = ["| env | loss | seeds | frames | final eval return (mean ± std over seeds) | best | wall s | frames/s |",
-            "| --- | --- | --- | --- | --- | --- | --- | --- |"]
-    groups: dict[tuple[str, str], list[dict]] = {}
+    """The Markdown table of every group, written to ``path`` and returned.
+
+    A cc_torchrl row carries the Stable-Baselines3 group of the same environment, loss and tag
+    beside it; a Stable-Baselines3 group with no cc_torchrl row gets its own.
+    """
+    groups: dict[tuple[str, str, str, str], list[dict]] = {}
     for r in results:
-        groups.setdefault((r["env"], r["loss"]), []).append(r)
-    for (env, loss), runs in sorted(groups.items()):
-        finals = [r["eval_return_mean"] for r in runs]
-        mean = sum(finals) / len(finals)
-        std = math.sqrt(sum((x - mean) ** 2 for x in finals) / len(finals))
+        groups.setdefault((r["env"], r["loss"], r.get("tag", ""), r.get("impl", "cc_torchrl")), []).append(r)
+
+    def cell(runs: list[dict] | None) -> str:
+        if not runs:
+            return "–"
+        mean, std = mean_std([r["eval_return_mean"] for r in runs])
+        return f"{mean:.1f} ± {std:.1f} ({len(runs)})"
+
+    rows = ["| env | loss | variant | seeds | frames | final eval return (mean ± std) | best | "
+            "Stable-Baselines3, same settings (seeds) | published at 100k | wall s | frames/s |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for (env, loss, tag, impl), runs in sorted(groups.items()):
+        if impl != "cc_torchrl":
+            if (env, loss, tag, "cc_torchrl") in groups:
+                continue
+            rows.append(f"| {env} | {loss} | {tag or '–'} | – | {runs[0]['frames']} | – | – | {cell(runs)} | "
+                        f"{PUBLISHED_100K.get((env, loss), ('–',))[0]} | – | – |")
+            continue
         best = max(r["best_eval_return"] for r in runs)
         wall = sum(r["wall_time_s"] for r in runs) / len(runs)
         fps = sum(r["fps"] for r in runs) / len(runs)
-        rows.append(f"| {env} | {loss} | {len(runs)} | {runs[0]['frames']} | {mean:.1f} ± {std:.1f} | "
-                    f"{best:.1f} | {wall:.0f} | {fps:.0f} |")
+        published = PUBLISHED_100K.get((env, loss), ("–",))[0] if runs[0]["frames"] == 100_000 else "–"
+        rows.append(f"| {env} | {loss} | {tag or '–'} | {len(runs)} | {runs[0]['frames']} | "
+                    f"{cell(runs).rsplit(' (', 1)[0]} | {best:.1f} | {cell(groups.get((env, loss, tag, 'sb3')))} | "
+                    f"{published} | {wall:.0f} | {fps:.0f} |")
     table = "\n".join(rows) + "\n"
     path.write_text(table)
     return table
@@ -79,11 +139,17 @@ def plot(results: list[dict], path: Path) -> None:
     import matplotlib.pyplot as plt
 
     envs = sorted({r["env"] for r in results})
-    fig, axes = plt.subplots(1, len(envs), figsize=(6 * len(envs), 4), squeeze=False)
-    for ax, env in zip(axes[0], envs, strict=True):
-        for r in sorted((r for r in results if r["env"] == env), key=lambda r: (r["loss"], r["seed"])):
+    cols = min(len(envs), 2)
+    rows = math.ceil(len(envs) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(7 * cols, 4.5 * rows), squeeze=False)
+    for ax in axes.flat[len(envs):]:
+        ax.set_visible(False)
+    for ax, env in zip(axes.flat, envs):
+        for r in sorted((r for r in results if r["env"] == env), key=run_key):
             frames, returns = zip(*r["curve"], strict=True)
-            ax.plot(frames, returns, marker=".", label=f"{r['loss']} seed {r['seed']}")
+            label = " ".join(x for x in (r["loss"], r.get("tag", ""), "(SB3)" if r.get("impl") == "sb3" else "") if x)
+            ax.plot(frames, returns, marker=".", linestyle="--" if r.get("impl") == "sb3" else "-",
+                    label=f"{label} seed {r['seed']}")
         ax.set_title(env)
         ax.set_xlabel("environment frames")
         ax.set_ylabel("evaluation return")
@@ -100,25 +166,36 @@ def main() -> None:
     parser.add_argument("--envs", nargs="+", default=list(DEFAULT_BUDGETS))
     parser.add_argument("--frames", type=int, default=None, help="one budget for every env (default: per env)")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument("--impl", nargs="+", choices=["cc_torchrl", "sb3"], default=["cc_torchrl"])
+    parser.add_argument("--paper", action="store_true", help="run experiment=<loss>_paper instead of loss=<loss>")
+    parser.add_argument("--tag", default="", help="the variant's name in the table, e.g. n_step=3")
+    parser.add_argument("--eval-every", type=int, default=None, help="frames between evaluations (default budget/8)")
+    parser.add_argument("--episodes", type=int, default=5, help="episodes per evaluation")
     parser.add_argument("--jobs", type=int, default=1, help="runs in parallel (each then gets one thread)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     parser.add_argument("extra", nargs="*", help="further cc-train overrides, after --")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     threads = 1 if args.jobs > 1 else None
-    jobs = [(loss, env, args.frames or DEFAULT_BUDGETS.get(env, 10_000), seed)
-            for env in args.envs for loss in args.losses for seed in args.seeds]
-    results = []
+    jobs = [dict(impl=impl, loss=loss, env=env, frames=args.frames or DEFAULT_BUDGETS.get(env, 10_000), seed=seed,
+                 tag=args.tag, paper=args.paper, eval_every=args.eval_every, episodes=args.episodes)
+            for seed in args.seeds for impl in args.impl for env in args.envs for loss in args.losses]
+    store = args.out / "learning.json"
+    results = {run_key(r): r for r in json.loads(store.read_text())} if store.exists() else {}
+    lock = threading.Lock()
     with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as pool:
-        futures = {pool.submit(run_one, *job, args.out, args.extra, threads): job for job in jobs}
+        futures = [pool.submit(run_one, job, args.out, args.extra, threads) for job in jobs]
         for future in concurrent.futures.as_completed(futures):
             r = future.result()
-            results.append(r)
-            print(f"{r['env']:<22} {r['loss']:<5} seed {r['seed']}  final {r['eval_return_mean']:8.1f}  "
-                  f"best {r['best_eval_return']:8.1f}  {r['wall_time_s']:.0f} s", flush=True)
-    (args.out / "learning.json").write_text(json.dumps(results, indent=2))
-    print(write_table(results, args.out / "learning.md"))
-    plot(results, args.out / "learning.png")
+            with lock:
+                results[run_key(r)] = r
+                store.write_text(json.dumps(list(results.values()), indent=2))
+                write_table(list(results.values()), args.out / "learning.md")
+                plot(list(results.values()), args.out / "learning.png")
+            print(f"{r['impl']:<10} {r['env']:<22} {r['loss']:<5} {r['tag']} seed {r['seed']}  "
+                  f"final {r['eval_return_mean']:8.1f}  best {r['best_eval_return']:8.1f}  {r['wall_time_s']:.0f} s",
+                  flush=True)
+    print(write_table(list(results.values()), args.out / "learning.md"))
 
 
 if __name__ == "__main__":

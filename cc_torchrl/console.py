@@ -4,8 +4,9 @@ they are emitted.
 - TorchRL's own logger (``torchrl``, colored, on its own handler) reports every buffer it builds
   at INFO; it is set to WARNING, in this process and, through ``RL_LOGGING_LEVEL`` (TorchRL's own
   setting), in the worker processes started from it. A ``RL_LOGGING_LEVEL`` set by the user wins.
-- TorchRL's ``FutureWarning`` about the multi-process collector's weight-sharing default, which the
-  pipeline does not rely on, is ignored by a filter that matches that message only.
+- Python warnings listed in :data:`QUIET_WARNINGS` are ignored by filters that match their message
+  only (none at present: the multi-process collectors' weight-sharing warning is answered by
+  choosing the scheme, in :func:`cc_torchrl.data.make_collector`).
 - MuJoCo's compiler warning about ``settotalmass`` in gymnasium's own model files (HalfCheetah)
   is dropped by MuJoCo's warning callback (:func:`quiet_mujoco`), which also keeps MuJoCo from
   writing ``MUJOCO_LOG.TXT`` into the current directory; every other MuJoCo warning goes to the
@@ -23,9 +24,7 @@ __all__ = ["quiet_dependencies", "quiet_mujoco", "QUIET_WARNINGS", "QUIET_MUJOCO
 log = logging.getLogger("cc_torchrl")
 
 #: ``(category, message regex)`` of the Python warnings ``cc-train`` ignores
-QUIET_WARNINGS: tuple[tuple[type[Warning], str], ...] = (
-    (FutureWarning, r"SharedMemWeightSyncScheme was created without `atomic`"),
-)
+QUIET_WARNINGS: tuple[tuple[type[Warning], str], ...] = ()
 
 #: the start of the MuJoCo warnings dropped (they concern gymnasium's model files, not the user's)
 QUIET_MUJOCO_WARNINGS: tuple[str, ...] = ("compiler attribute 'settotalmass' is deprecated",)
@@ -60,8 +59,9 @@ def quiet_dependencies() -> None:
     """Filter, at their source, the dependency messages listed in this module's docstring.
 
     Examples:
+        >>> quiet_dependencies()
         >>> [message for _, message in QUIET_WARNINGS]
-        ['SharedMemWeightSyncScheme was created without `atomic`']
+        []
     """
     if "RL_LOGGING_LEVEL" not in os.environ:
         os.environ["RL_LOGGING_LEVEL"] = "WARNING"  # read by TorchRL when a worker process imports it

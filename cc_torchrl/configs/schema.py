@@ -30,7 +30,8 @@ from cc_torchrl.configs.devices import device_problem
 from cc_torchrl.configs.errors import ConfigError  # noqa: F401 (importable from here, as before)
 from cc_torchrl.configs.loss import LossConfig
 from cc_torchrl.configs.ranges import COUNT, FRACTION, MAX_SEED, NON_NEGATIVE, POSITIVE, Check, OneOf, Range, ranged
-from cc_torchrl.data import REPLAY_KINDS, STORAGE_KINDS
+from cc_torchrl.data import COLLECTOR_KINDS, REPLAY_KINDS, STORAGE_KINDS
+from cc_torchrl.envs import VECTORIZATION
 from cc_torchrl.modules import ACTIVATIONS
 
 __all__ = [
@@ -92,12 +93,18 @@ class TargetUpdaterConfig:
 
 @dataclass
 class CollectorConfig:
-    name: str = ranged("sync", OneOf(("sync", "multi_sync")))  #: sync (Collector) | multi_sync
+    name: str = ranged("sync", OneOf(COLLECTOR_KINDS))  #: sync (Collector) | multi_sync | async
     #: environment steps; null: env.default_frames
     total_frames: Optional[int] = ranged(None, Range(1, integer=True, optional=True))
     frames_per_batch: int = ranged(100, COUNT)  #: steps collected between two rounds of updates
     init_random_frames: int = ranged(1_000, Range(0, integer=True))  #: uniform random steps before learning
-    num_workers: int = ranged(2, COUNT)  #: environment processes (multi_sync)
+    num_workers: int = ranged(2, COUNT)  #: environment processes (multi_sync, async)
+    #: copies of the task each collector steps as one batch; optim.utd_ratio stays per collected frame
+    num_envs: int = ranged(1, COUNT)
+    #: how num_envs > 1 copies step: gymnasium's sync/async vector env, or TorchRL's serial/parallel env
+    vectorization: str = ranged("sync", OneOf(VECTORIZATION))
+    #: updates between two pushes of the policy weights to the workers (multi_sync, async)
+    sync_every: int = ranged(1, COUNT)
 
 
 @dataclass

@@ -54,6 +54,7 @@ def _consistency(cfg: DictConfig) -> str | None:
     total_key, total = _total_key(cfg)
     c, o = cfg.collector, cfg.optim
     fpb = c.frames_per_batch
+    workers = c.num_workers if c.name == "multi_sync" else 1  # the collectors that each step num_envs copies
     composed = OmegaConf.get_type(cfg.loss)
     if dataclasses.is_dataclass(composed) and composed is not GROUP_SCHEMAS["loss"].get(cfg.loss.name):
         return (
@@ -100,8 +101,15 @@ def _consistency(cfg: DictConfig) -> str | None:
             f"collector.frames_per_batch={fpb} does not split over collector.num_workers={c.num_workers}; "
             f"expected a multiple of {c.num_workers}",
         ),
+        (
+            fpb % (c.num_envs * workers) != 0,
+            f"collector.frames_per_batch={fpb} does not split over collector.num_envs={c.num_envs}"
+            + (f" x collector.num_workers={c.num_workers}" if workers > 1 else "")
+            + f" environment copies; expected a multiple of {c.num_envs * workers}",
+        ),
     ]
     n_step = cfg.loss.get("n_step", 1)
+    steps = fpb // (c.num_envs * workers)  # time steps of one copy in a batch
     rules += [
         (
             n_step > 1 and cfg.loss.gamma == 0,
@@ -109,9 +117,11 @@ def _consistency(cfg: DictConfig) -> str | None:
             "loss.gamma > 0, or loss.n_step=1",
         ),
         (
-            n_step > fpb,
-            f"loss.n_step={n_step} is longer than collector.frames_per_batch={fpb} (n-step windows stay within a "
-            f"batch); expected at most {fpb}",
+            n_step > steps,
+            f"loss.n_step={n_step} is longer than the {steps} steps each environment copy takes in a batch "
+            f"(collector.frames_per_batch={fpb}"
+            + (f" over {c.num_envs * workers} copies" if steps != fpb else "")
+            + f"; n-step windows stay within a batch); expected at most {steps}",
         ),
     ]
     if cfg.loss.name in ALGORITHMS:

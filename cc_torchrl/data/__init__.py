@@ -1,4 +1,4 @@
-"""Replay-buffer factory: TorchRL's uniform or prioritized buffers over a lazy storage."""
+"""Replay-buffer factory: TorchRL's uniform or prioritized buffers over a lazy storage; the collector factory."""
 
 from __future__ import annotations
 
@@ -12,9 +12,13 @@ from torchrl.data import (
     TensorDictReplayBuffer,
 )
 
+from cc_torchrl.data.collectors import COLLECTOR_KINDS, MULTIPROCESS_COLLECTORS, make_collector
 from cc_torchrl.data.nstep import NStepTransitions
 
-__all__ = ["make_replay_buffer", "anneal_priority_beta", "NStepTransitions", "REPLAY_KINDS", "STORAGE_KINDS"]
+__all__ = [
+    "make_replay_buffer", "anneal_priority_beta", "NStepTransitions", "REPLAY_KINDS", "STORAGE_KINDS",
+    "make_collector", "COLLECTOR_KINDS", "MULTIPROCESS_COLLECTORS",
+]
 
 #: Replay buffers ``replay.name`` can name.
 REPLAY_KINDS = ("uniform", "prioritized")

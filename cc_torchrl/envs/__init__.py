@@ -1,7 +1,15 @@
-"""Environment factory: a gymnasium task through TorchRL's ``GymEnv`` and transforms."""
+"""Environment factory: a gymnasium task through TorchRL's ``GymEnv`` and transforms.
+
+``num_envs > 1`` copies of the task step as one batch, by one of four engines
+(:data:`VECTORIZATION`): gymnasium's ``SyncVectorEnv`` or ``AsyncVectorEnv`` behind one TorchRL
+:class:`~torchrl.envs.GymWrapper` (auto-reset off, so TorchRL resets the finished copies), or
+TorchRL's own :class:`~torchrl.envs.SerialEnv` and :class:`~torchrl.envs.ParallelEnv` of
+single ``GymEnv`` copies.
+"""
 
 from __future__ import annotations
 
+import functools
 import importlib
 import os
 import sys
@@ -12,17 +20,25 @@ import torch
 from torchrl.envs import (
     DoubleToFloat,
     GymEnv,
+    GymWrapper,
     InitTracker,
     ObservationNorm,
+    ParallelEnv,
     RewardScaling,
+    SerialEnv,
     StepCounter,
     TransformedEnv,
 )
 
 __all__ = [
-    "EnvError", "env_spec", "check_env", "make_env", "observation_stats", "observation_dim",
+    "EnvError", "VECTORIZATION", "env_spec", "check_env", "make_env", "observation_stats", "observation_dim",
     "action_scale",
 ]
+
+#: how ``num_envs > 1`` copies of a task step together (``collector.vectorization``):
+#: ``sync``/``async`` are gymnasium's vector envs in one :class:`~torchrl.envs.GymWrapper`,
+#: ``serial``/``parallel`` TorchRL's :class:`~torchrl.envs.SerialEnv`/:class:`~torchrl.envs.ParallelEnv`.
+VECTORIZATION = ("sync", "async", "serial", "parallel")
 
 
 class EnvError(ValueError):
@@ -154,6 +170,12 @@ def _check_action_space(name: str, env: GymEnv) -> None:
         )
 
 
+def _one_copy(name: str) -> gym.Env:
+    """One copy of a vector env's task, built where it runs (an ``AsyncVectorEnv`` worker): as
+    ``GymEnv`` builds its own, without gymnasium's checker, and with MuJoCo's messages quieted."""
+    return gym.make(env_spec(name), disable_env_checker=True)
+
+
 def make_env(
     name: str,
     *,
@@ -164,6 +186,8 @@ def make_env(
     reward_scale: float = 1.0,
     max_episode_steps: int | None = None,
     observation_stats: tuple[torch.Tensor, torch.Tensor] | None = None,
+    num_envs: int = 1,
+    vectorization: str = "sync",
 ) -> TransformedEnv:
     """A seeded ``GymEnv`` with float observations, an init tracker and optional transforms.
 
@@ -172,7 +196,7 @@ def make_env(
             ``module`` first, so that a custom environment it registers can be named.
 
     Keyword Args:
-        seed: environment seed.
+        seed: environment seed (copy ``i`` of a batch is seeded ``seed + i``).
         device: device of the environment's tensors.
         normalize_observations: add an :class:`~torchrl.envs.ObservationNorm` whose statistics
             are estimated from ``normalization_frames`` random steps (or taken from
@@ -184,6 +208,8 @@ def make_env(
         observation_stats: ``(loc, scale)`` to reuse instead of estimating them (the
             evaluation environment, the workers and a resumed run reuse the training one's);
             see :func:`observation_stats`.
+        num_envs: copies of the task stepped as one batch (batch size ``[num_envs]``).
+        vectorization: how the copies step, one of :data:`VECTORIZATION`.
 
     Returns:
         The transformed environment.
@@ -192,10 +218,26 @@ def make_env(
         >>> env = make_env("Pendulum-v1", seed=0)
         >>> env.rollout(3)["next", "reward"].shape
         torch.Size([3, 1])
+        >>> make_env("Pendulum-v1", seed=0, num_envs=4).rollout(3)["next", "reward"].shape
+        torch.Size([4, 3, 1])
     """
     env_spec(name)  # an unknown id fails here, with a hint, before GymEnv's own error
-    base = GymEnv(name, device=device)
-    _check_action_space(name, base)
+    if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+        raise ValueError(f"num_envs={num_envs!r} is not supported; expected an integer >= 1.")
+    if vectorization not in VECTORIZATION:
+        raise ValueError(f"vectorization={vectorization!r} is not supported; expected one of {list(VECTORIZATION)}.")
+    if num_envs == 1:
+        base = GymEnv(name, device=device)
+        _check_action_space(name, base)
+    elif vectorization in ("sync", "async"):
+        # auto-reset off: TorchRL resets the finished copies itself (gymnasium's reset_mask)
+        vector_class = gym.vector.SyncVectorEnv if vectorization == "sync" else gym.vector.AsyncVectorEnv
+        vector = vector_class([functools.partial(_one_copy, name)] * num_envs,
+                              autoreset_mode=gym.vector.AutoresetMode.DISABLED)
+        base = GymWrapper(vector, device=device)
+    else:
+        batched = SerialEnv if vectorization == "serial" else ParallelEnv
+        base = batched(num_envs, functools.partial(GymEnv, name, device=device))
     env = TransformedEnv(base, DoubleToFloat())
     env.append_transform(InitTracker())
     if max_episode_steps is not None:
@@ -209,7 +251,9 @@ def make_env(
             norm.loc, norm.scale = (t.clone() for t in observation_stats)
         else:
             env.set_seed(seed)
-            norm.init_stats(num_iter=normalization_frames, reduce_dim=0, cat_dim=0)
+            steps = -(-normalization_frames // num_envs)  # ceil: at least normalization_frames in all
+            dims = (0,) if num_envs == 1 else (0, 1)  # [time] or [copies, time]
+            norm.init_stats(num_iter=steps, reduce_dim=dims, cat_dim=len(dims) - 1)
             norm.scale.clamp_(min=1e-6)  # a constant observation must not divide by zero
     env.set_seed(seed)
     return env

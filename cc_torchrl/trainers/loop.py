@@ -44,7 +44,8 @@ from cc_torchrl.algorithms import spec_named
 from cc_torchrl.configs.devices import resolve_device
 from cc_torchrl.configs.errors import ConfigError
 from cc_torchrl.configs.validation import check_with_env, validate
-from cc_torchrl.data import NStepTransitions, anneal_priority_beta, make_replay_buffer
+from cc_torchrl.data import (MULTIPROCESS_COLLECTORS, NStepTransitions, anneal_priority_beta, make_collector,
+                             make_replay_buffer)
 from cc_torchrl.envs import check_env, env_spec, make_env, observation_stats
 from cc_torchrl.trainers.builders import build_loss, build_optimizers, build_policy, build_target_updater
 from cc_torchrl.trainers.checkpoint import CheckpointDamaged, load_checkpoint, save_checkpoint
@@ -113,8 +114,9 @@ class Run:
         with writing(f"the logs under {run_dir}", self.last_ckpt):
             self.logger = make_logger(cfg, run_dir)
         self.max_steps = cfg.env.max_episode_steps or env_spec(cfg.env.name).max_episode_steps or 1000
-        self.multi = cfg.collector.name == "multi_sync"
-        self.worker_errors = run_dir / ".worker_errors"  # what a worker's environment raised (multi_sync)
+        self.multi = cfg.collector.name in MULTIPROCESS_COLLECTORS  # the environments run in worker processes
+        self.worker_errors = run_dir / ".worker_errors"  # what a worker's environment raised (multi_sync, async)
+        self.unsynced = 0  # updates since the workers last received the policy weights
         self.window: list = []
         frames = state.frames
         every_eval, every_ckpt = cfg.eval.every, cfg.checkpoint.every
@@ -213,12 +215,14 @@ class Run:
                 self.watch.check()
                 self.window.append(state.update(self.buffer))
                 state.credit -= 1
+                self.unsynced += 1
         except NonFiniteError as err:
             err.frame, err.checkpoint = state.frames, self.last_ckpt["path"]
             raise
-        if self.multi and self.stop.signum is None:
+        if self.multi and self.stop.signum is None and self.unsynced >= cfg.collector.sync_every:
             with self.watch.blocking():
                 self.collector.update_policy_weights_()
+            self.unsynced = 0
 
     def report(self) -> None:
         """Every ``logger.every`` frames: the training metrics, the health checks, frames/s."""
@@ -330,8 +334,6 @@ class Run:
     # -- the collector -------------------------------------------------------------------------
 
     def _make_collector(self):
-        from torchrl.collectors import Collector, MultiSyncCollector
-
         cfg, frames = self.cfg, self.state.frames
         fpb = cfg.collector.frames_per_batch
         remaining = max(self.total - frames, 0)
@@ -342,16 +344,20 @@ class Run:
             device=self.device,
             postproc=NStepTransitions(gamma=cfg.loss.gamma, n_steps=self.n_step) if self.n_step > 1 else None,
         )
+        # the collector's environment: collector.num_envs copies of the task, stepped as one batch
+        make_copies = functools.partial(make_env, cfg.env.name, seed=cfg.seed,
+                                        observation_stats=self.state.observation_stats,
+                                        num_envs=cfg.collector.num_envs, vectorization=cfg.collector.vectorization,
+                                        **_env_kwargs(cfg))
         try:
             if self.multi:
                 shutil.rmtree(self.worker_errors, ignore_errors=True)
-                factory = WorkerEnvGuard(functools.partial(make_env, cfg.env.name, seed=cfg.seed,
-                                                           observation_stats=self.state.observation_stats,
-                                                           **_env_kwargs(cfg)), self.worker_errors)
                 with workers_ignore_stop_signals():
-                    collector = MultiSyncCollector([factory] * cfg.collector.num_workers, self.policy, **kwargs)
+                    collector = make_collector(cfg.collector.name, WorkerEnvGuard(make_copies, self.worker_errors),
+                                               self.policy, num_workers=cfg.collector.num_workers, **kwargs)
             else:
-                collector = Collector(self.env, self.policy, **kwargs)
+                env = self.env if cfg.collector.num_envs == 1 else make_copies()
+                collector = make_collector("sync", make_copies, self.policy, env=env, **kwargs)
             collector.set_seed(cfg.seed + frames)
         except Exception as err:  # noqa: BLE001 - the environment's first reset runs here
             call = env_call(err)

@@ -75,7 +75,7 @@ def test_n_step_returns_with_prioritized_replay(tmp_path):
 
 @pytest.mark.parametrize(("overrides", "message"), [
     (["loss.n_step=0"], "loss.n_step=0 is not supported; expected an integer >= 1."),
-    (["loss.n_step=80"], "loss.n_step=80 is longer than collector.frames_per_batch=50"),
+    (["loss.n_step=80"], "loss.n_step=80 is longer than the 50 steps each environment copy takes in a batch"),
     (["loss.n_step=3", "loss.gamma=0"], "loss.n_step=3 with loss.gamma=0"),
 ])
 def test_bad_n_step_values_are_refused(tmp_path, overrides, message):

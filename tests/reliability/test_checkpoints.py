@@ -128,10 +128,13 @@ STOPS = [
     (signal.SIGTERM, 0, "sync", False),  # what a scheduler sends: the main process only
     (signal.SIGINT, 130, "sync", True),  # what Ctrl-C sends: the whole process group
     (signal.SIGINT, 130, "multi_sync", True),  # ... the environment workers included
+    (signal.SIGINT, 130, "async", True),  # ... workers that collect while the learner updates
+    (signal.SIGTERM, 0, "async", False),
 ]
 
 
-@pytest.mark.parametrize("sig, status, collector, group", STOPS, ids=["SIGTERM", "SIGINT", "SIGINT-multi_sync"])
+@pytest.mark.parametrize("sig, status, collector, group", STOPS,
+                         ids=["SIGTERM", "SIGINT", "SIGINT-multi_sync", "SIGINT-async", "SIGTERM-async"])
 def test_sigterm_and_sigint_write_a_final_checkpoint_and_exit_cleanly(tmp_path, sig, status, collector, group):
     run = tmp_path / "run"
     args = [*tiny([f"collector={collector}", "collector.total_frames=3000", "checkpoint.every=200",

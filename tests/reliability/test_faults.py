@@ -50,11 +50,12 @@ def test_an_environment_that_raises_mid_run_writes_a_checkpoint_and_exits_4(tmp_
     assert not (run / "summary.json").exists()
 
 
-def test_an_environment_that_raises_in_a_collector_worker_is_named_in_one_line(tmp_path):
-    """collector=multi_sync: the worker records the call and ends quietly; the main process names it."""
+@pytest.mark.parametrize("collector", ["multi_sync", "async"])
+def test_an_environment_that_raises_in_a_collector_worker_is_named_in_one_line(tmp_path, collector):
+    """collector=multi_sync or async: the worker records the call and ends quietly; the main process names it."""
     run = tmp_path / "run"
     name = f"tests.reliability.envs:{STEP_RAISES}"
-    result = run_cc_train(*tiny([f"env.name={name}", "collector=multi_sync", "collector.num_workers=2",
+    result = run_cc_train(*tiny([f"env.name={name}", f"collector={collector}", "collector.num_workers=2",
                                  "collector.total_frames=1000", "checkpoint.every=100", "eval.episodes=0"], "td3"),
                           f"hydra.run.dir={run}", cwd=tmp_path, timeout=180)
     assert result.returncode == 4, result.stderr[-2000:]
@@ -66,9 +67,10 @@ def test_an_environment_that_raises_in_a_collector_worker_is_named_in_one_line(t
     assert read_state(intact_checkpoint(run)[0])["frames"] == frames
 
 
-def test_a_killed_collector_worker_is_detected_within_seconds(tmp_path):
+@pytest.mark.parametrize("collector", ["multi_sync", "async"])
+def test_a_killed_collector_worker_is_detected_within_seconds(tmp_path, collector):
     run = tmp_path / "run"
-    args = [*tiny(["collector=multi_sync", "collector.num_workers=2", "collector.total_frames=100000",
+    args = [*tiny([f"collector={collector}", "collector.num_workers=2", "collector.total_frames=100000",
                    "checkpoint.every=200", "eval.episodes=0"], "td3"), f"hydra.run.dir={run}"]
     proc = subprocess.Popen(cc_train_cmd(*args), cwd=tmp_path, env=cli_env(), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
