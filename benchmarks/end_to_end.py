@@ -1,108 +1,214 @@
-"""End to end: whole-process wall time of ``cc-train`` against Stable-Baselines3, same work.
+"""End to end: whole-process frames/s of ``cc-train`` against Stable-Baselines3, same work, per collection setting.
 
-Both contenders train on HalfCheetah-v5 for the same number of frames, with the same
-warm-up, 256-256 networks, batch 256 and one gradient step per collected frame, on the CPU,
-with evaluation, checkpoints and logging off. Each run is a fresh process (start-up included);
-contenders alternate, and the figure is the median ratio of frames per second.
+Both contenders train on HalfCheetah-v5 for the same number of frames, with the same warm-up,
+256-256 networks, batch 256 and one gradient step per collected frame (with N environments,
+N gradient steps per vector step in SB3, ``optim.utd_ratio=1`` in cc-train), on the CPU, with
+evaluation and checkpoints off. Each run is a fresh process; contenders alternate, and the
+figure is the median over rounds. The settings:
+
+* ``one``        one environment (SB3: one environment);
+* ``four``       ``collector.num_envs=4``, gymnasium's ``SyncVectorEnv`` (SB3: ``DummyVecEnv`` of 4);
+* ``four_async`` ``collector.num_envs=4 collector.vectorization=async`` (gymnasium's
+  ``AsyncVectorEnv``: one process per copy) against the same SB3 run;
+* ``serial``/``parallel`` ``collector.num_envs=4`` through TorchRL's ``SerialEnv``/``ParallelEnv``;
+* ``async``      ``collector=async``: one worker collects while this process learns (SB3: one env).
+
+Besides the whole-process rate (start-up and the warm-up's random frames included), each cc-train
+run's *learning-phase* rate is read from its own log (``train/fps`` rows after the warm-up), and
+the pipeline's *update-only* rate -- the same ``UpdateStep`` sampling the same replay buffer, no
+environment -- is timed in this process, so the share of time spent outside the update is visible.
 
 Needs ``pip install stable-baselines3`` (the ``bench`` extra). Run from the repository root::
 
-    python -m benchmarks.end_to_end                     # SAC and TD3, 3,000 frames, 2 rounds
-    python -m benchmarks.end_to_end --algos sac --frames 5000 --rounds 3 --json out.json
-    python -m benchmarks.end_to_end --markdown benchmarks/results/end_to_end.md
+    python -m benchmarks.end_to_end                               # TD3 and SAC, every setting
+    python -m benchmarks.end_to_end --algos td3 --settings one four --frames 5000 --rounds 3
+    python -m benchmarks.end_to_end --json benchmarks/results/end_to_end.json \\
+        --markdown benchmarks/results/end_to_end.md
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import json
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 
 from benchmarks import _report
 
 SB3 = """
+import json, time
 import numpy as np, torch
 from stable_baselines3 import SAC, TD3
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.noise import NormalActionNoise
-algo, frames, warmup = {algo!r}, {frames}, {warmup}
+algo, frames, warmup, n_envs = {algo!r}, {frames}, {warmup}, {n_envs}
 torch.manual_seed(0)
-common = dict(learning_starts=warmup, batch_size=256, train_freq=1, gradient_steps=1, device="cpu",
+env = make_vec_env("HalfCheetah-v5", n_envs=n_envs, seed=0)
+common = dict(learning_starts=warmup, batch_size=256, train_freq=1, gradient_steps=n_envs, device="cpu",
               policy_kwargs=dict(net_arch=[256, 256]), seed=0, verbose=0)
 if algo == "sac":
-    model = SAC("MlpPolicy", "HalfCheetah-v5", **common)
+    model = SAC("MlpPolicy", env, **common)
 else:
-    model = TD3("MlpPolicy", "HalfCheetah-v5", action_noise=NormalActionNoise(np.zeros(6), 0.1 * np.ones(6)),
-                **common)
-model.learn(frames)
+    model = TD3("MlpPolicy", env, action_noise=NormalActionNoise(np.zeros(6), 0.1 * np.ones(6)), **common)
+marks = {{}}
+class Clock(BaseCallback):
+    def _on_step(self):
+        if self.num_timesteps >= warmup + 500 and "start" not in marks:
+            marks["start"] = (self.num_timesteps, time.perf_counter())
+        return True
+model.learn(frames, callback=Clock())
+first, t0 = marks["start"]
+print(json.dumps({{"learning_fps": (model.num_timesteps - first) / (time.perf_counter() - t0)}}))
 """
 
+#: setting -> (cc-train overrides, SB3 environments)
+SETTINGS = {
+    "one": ([], 1),
+    "four": (["collector.num_envs=4"], 4),
+    "four_async": (["collector.num_envs=4", "collector.vectorization=async"], 4),
+    "serial": (["collector.num_envs=4", "collector.vectorization=serial"], 4),
+    "parallel": (["collector.num_envs=4", "collector.vectorization=parallel"], 4),
+    "async": (["collector=async", "collector.num_workers=1"], 1),
+}
+#: the frames/s ratio to SB3 each setting should reach
+TARGETS = {"one": 1.3, "four": 1.5, "four_async": 1.5}
+#: the learning-phase rate, as a share of the update-only rate, that one environment should reach
+UPDATE_SHARE_TARGET = 0.9
+COMMON = ["network.hidden_sizes=[256,256]", "optim.batch_size=256", "optim.utd_ratio=1", "eval.episodes=0",
+          "checkpoint.every=0", "checkpoint.final=false", "logger=csv", "logger.every=500", "device=cpu",
+          "health.enabled=false"]
 
-def run(cmd: list[str]) -> float:
+
+def run(cmd: list[str]) -> tuple[float, str]:
     start = time.perf_counter()
     result = subprocess.run(cmd, capture_output=True, text=True)
     if result.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{result.stderr[-3000:]}")
-    return time.perf_counter() - start
+    return time.perf_counter() - start, result.stdout
 
 
-def commands(algo: str, frames: int, warmup: int, run_dir: str) -> dict[str, list[str]]:
-    cc = [
-        sys.executable, "-m", "cc_torchrl.train", f"loss={algo}", "env=halfcheetah",
-        f"collector.total_frames={frames}", f"collector.init_random_frames={warmup}",
-        "network.hidden_sizes=[256,256]", "optim.batch_size=256", "optim.utd_ratio=1",
-        "eval.episodes=0", "checkpoint.every=0", "logger=none", "device=cpu", f"hydra.run.dir={run_dir}",
-    ]
-    sb3 = [sys.executable, "-c", SB3.format(algo=algo, frames=frames, warmup=warmup)]
-    return {"cc_torchrl": cc, "stable-baselines3": sb3}
+def learning_fps(run_dir: Path, warmup: int) -> float:
+    """Frames/s between the first ``train/fps`` row past the warm-up and the last, from the run's own log."""
+    with open(run_dir / "logs" / "scalars" / "train" / "fps.csv") as f:
+        rows = [(float(r[0]), float(r[1])) for r in csv.reader(f)]
+    rows = [(frames, frames / fps) for frames, fps in rows if frames > warmup]  # (frames, seconds since start)
+    (f0, t0), (f1, t1) = rows[0], rows[-1]
+    return (f1 - f0) / (t1 - t0)
+
+
+def cc_command(algo: str, setting: str, frames: int, warmup: int, run_dir: Path) -> list[str]:
+    return [sys.executable, "-m", "cc_torchrl.train", f"loss={algo}", "env=halfcheetah",
+            f"collector.total_frames={frames}", f"collector.init_random_frames={warmup}", *COMMON,
+            *SETTINGS[setting][0], f"hydra.run.dir={run_dir}"]
+
+
+def update_only_rate(algo: str, seconds: float) -> float:
+    """Updates/s of the pipeline's own update step on HalfCheetah's shapes, sampling a filled replay buffer."""
+    from hydra import compose, initialize_config_module
+
+    from cc_torchrl.algorithms import spec_named
+    from cc_torchrl.configs import register_configs
+    from cc_torchrl.console import quiet_dependencies
+    from cc_torchrl.data import make_replay_buffer
+    from cc_torchrl.envs import make_env
+    from cc_torchrl.trainers.builders import build_loss, build_optimizers, build_target_updater
+    from cc_torchrl.trainers.update import UpdateStep
+
+    quiet_dependencies()
+    register_configs()
+    with initialize_config_module(config_module="cc_torchrl.conf", version_base="1.3"):
+        cfg = compose("config", overrides=[f"loss={algo}", "env=halfcheetah", *COMMON])
+    env = make_env(cfg.env.name, seed=0)
+    spec = spec_named(algo)
+    loss = build_loss(cfg.loss, cfg.network, env, env_name=cfg.env.name)
+    step = UpdateStep(loss, build_optimizers(loss, cfg.optim, spec=spec),
+                      build_target_updater(loss, cfg.target_updater, spec=spec),
+                      policy_delay=cfg.loss.policy_delay, max_grad_norm=cfg.optim.max_grad_norm, spec=spec)
+    buffer = make_replay_buffer("uniform", size=10_000, batch_size=256, seed=0)
+    data = env.rollout(10_000, break_when_any_done=False)
+    buffer.extend(data.select(*loss.in_keys, ("next", "done"), ("next", "truncated"), strict=False))
+    for _ in range(20):
+        step(buffer)
+    n, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        step(buffer)
+        n += 1
+    return n / (time.perf_counter() - start)
 
 
 def markdown(rows: list[dict], rounds: int) -> str:
     """The results as a Markdown table, headed by the command that produced them."""
     command = _report.command("benchmarks.end_to_end")
     lines = [
-        f"Command: `{command}` (HalfCheetah-v5, 256-256 networks, batch 256, one update per collected "
-        "frame, CPU, evaluation/checkpoints/logging off; whole-process wall time, start-up included; "
-        f"median of {rounds} alternating rounds).",
+        f"Command: `{command}` (HalfCheetah-v5, 256-256 networks, batch 256, one update per collected frame, CPU, "
+        "evaluation and checkpoints off; whole-process wall time with start-up and warm-up, and the learning "
+        f"phase's rate from the run's log; median of {rounds} alternating rounds).",
         "",
-        "| algo | frames | cc_torchrl frames/s | Stable-Baselines3 frames/s | ratio | target |",
-        "| --- | --- | --- | --- | --- | --- |",
+        "| algo | setting | frames | cc_torchrl frames/s | Stable-Baselines3 frames/s | ratio | target | "
+        "cc_torchrl learning-phase frames/s | SB3 learning-phase frames/s | update-only updates/s | "
+        "learning phase / update-only |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for row in rows:
-        lines.append(f"| {row['algo'].upper()} | {row['frames']} ({row['warmup']} warm-up) | "
-                     f"{row['cc_torchrl frames/s']:.1f} | {row['stable-baselines3 frames/s']:.1f} | "
-                     f"{row['ratio']:.2f}x | 1.5x |")
+        target = TARGETS.get(row["setting"])
+        share = row["learning_fps"] / row["update_only"]
+        share_target = f" (target {UPDATE_SHARE_TARGET:.0%})" if row["setting"] == "one" else ""
+        lines.append(
+            f"| {row['algo'].upper()} | {row['setting']} | {row['frames']} ({row['warmup']} warm-up) | "
+            f"{row['cc_fps']:.1f} | {row['sb3_fps']:.1f} | {row['ratio']:.2f}x | "
+            f"{f'{target}x' if target else '–'} | {row['learning_fps']:.1f} | {row['sb3_learning_fps']:.1f} | "
+            f"{row['update_only']:.1f} | {share:.0%}{share_target} |")
     return "\n".join(lines) + "\n"
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--algos", nargs="+", default=["sac", "td3"])
-    parser.add_argument("--frames", type=int, default=3000)
+    parser.add_argument("--algos", nargs="+", default=["td3", "sac"])
+    parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=["one", "four", "four_async", "async"])
+    parser.add_argument("--frames", type=int, default=4000)
     parser.add_argument("--warmup", type=int, default=1000)
     parser.add_argument("--rounds", type=int, default=2)
+    parser.add_argument("--update-seconds", type=float, default=5.0, help="how long to time the update-only rate")
     parser.add_argument("--json", default=None)
     parser.add_argument("--markdown", default=None, help="also write the table here")
     args = parser.parse_args()
     rows = []
     for algo in args.algos:
-        fps = {"cc_torchrl": [], "stable-baselines3": []}
+        update_only = update_only_rate(algo, args.update_seconds)
+        sb3_runs: dict[int, list[tuple[float, float]]] = {}
         with tempfile.TemporaryDirectory() as tmp:
-            for i in range(args.rounds):
-                for name, cmd in commands(algo, args.frames, args.warmup, f"{tmp}/run{i}").items():
-                    fps[name].append(args.frames / run(cmd))
-        row = {
-            "algo": algo,
-            "frames": args.frames,
-            "warmup": args.warmup,
-            **{f"{k} frames/s": statistics.median(v) for k, v in fps.items()},
-            "ratio": statistics.median(a / b for a, b in zip(fps["cc_torchrl"], fps["stable-baselines3"], strict=True)),
-        }
-        rows.append(row)
-        print(f"{algo:<4} {args.frames} frames ({args.warmup} warm-up)  cc_torchrl {row['cc_torchrl frames/s']:.1f}/s  "
-              f"stable-baselines3 {row['stable-baselines3 frames/s']:.1f}/s  ratio {row['ratio']:.2f}x", flush=True)
+            for setting in args.settings:
+                n_envs = SETTINGS[setting][1]
+                cc, learning = [], []
+                for i in range(args.rounds):
+                    run_dir = Path(tmp) / f"{setting}{i}"
+                    wall, _ = run(cc_command(algo, setting, args.frames, args.warmup, run_dir))
+                    cc.append(args.frames / wall)
+                    learning.append(learning_fps(run_dir, args.warmup))
+                    if len(sb3_runs.get(n_envs, [])) < args.rounds:  # SB3 runs once per env count and round
+                        code = SB3.format(algo=algo, frames=args.frames, warmup=args.warmup, n_envs=n_envs)
+                        wall, out = run([sys.executable, "-c", code])
+                        sb3_runs.setdefault(n_envs, []).append(
+                            (args.frames / wall, json.loads(out.strip().splitlines()[-1])["learning_fps"]))
+                sb3 = sb3_runs[n_envs]
+                row = {
+                    "algo": algo, "setting": setting, "frames": args.frames, "warmup": args.warmup,
+                    "cc_fps": statistics.median(cc), "sb3_fps": statistics.median(s[0] for s in sb3),
+                    "ratio": statistics.median(a / b[0] for a, b in zip(cc, sb3, strict=True)),
+                    "learning_fps": statistics.median(learning),
+                    "sb3_learning_fps": statistics.median(s[1] for s in sb3),
+                    "update_only": update_only,
+                }
+                rows.append(row)
+                print(f"{algo:<4} {setting:<10} cc_torchrl {row['cc_fps']:.1f}/s  SB3 {row['sb3_fps']:.1f}/s  "
+                      f"ratio {row['ratio']:.2f}x  learning phase {row['learning_fps']:.1f}/s  "
+                      f"update-only {update_only:.1f}/s", flush=True)
     _report.write_results(args.json, rows, args.markdown, lambda: markdown(rows, args.rounds))
 
 
