@@ -2,7 +2,7 @@
 
 Each run is ``cc-train loss=<loss> env.name=<env> collector.total_frames=<budget> seed=<s>``
 (or ``experiment=<loss>_paper`` with ``--paper``) in its own process, or, with ``--impl sb3``,
-Stable-Baselines3 at the same preset's settings (:mod:`benchmarks.sb3_baseline`). After every
+Stable-Baselines3 at the same preset's settings (``benchmarks.sb3_baseline``). After every
 run the script merges its ``summary.json`` and evaluation curve into
 
 * ``<out>/learning.json`` every run so far (earlier invocations' runs are kept);

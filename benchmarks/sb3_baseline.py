@@ -8,7 +8,7 @@ deterministic episodes on a separate environment. It writes, like a cc-train run
 * ``<out>/summary.json``                        final and best evaluation return, frames, wall time;
 * ``<out>/logs/scalars/eval/return_mean.csv``   ``frame,return`` rows of the evaluation curve.
 
-Where SB3 cannot express a preset exactly, the difference is listed in :data:`DEVIATIONS`.
+Where SB3 cannot express a preset exactly, the difference is listed in ``DEVIATIONS``.
 Run from the repository root (``benchmarks.learning --impl sb3`` calls it)::
 
     python -m benchmarks.sb3_baseline --algo td3 --env HalfCheetah-v5 --frames 100000 --out /tmp/sb3_td3

@@ -10,7 +10,7 @@ docstring (what it measures and the commands that run it), then whatever the res
   (``python -m benchmarks.<name> ... | tee benchmarks/results/<name>.txt``).
 
 ``benchmarks/results/machine.txt`` says which machine the results come from and is shown
-above them. Nothing is measured during the docs build and no number is written here by
+above them. ``.. cc-benchmark-results:: <name>`` writes one script's results alone (the Results page). Nothing is measured during the docs build and no number is written here by
 hand: a script without results says so.
 """
 
@@ -28,6 +28,8 @@ from sphinx.util.nodes import nested_parse_with_titles
 REPO = Path(__file__).resolve().parents[2]
 BENCHMARKS = REPO / "benchmarks"
 RESULTS = BENCHMARKS / "results"
+#: scripts whose runs another script records with its own results
+RECORDED_BY = {"sb3_baseline": "learning"}
 
 
 def _markdown_inline(text: str) -> str:
@@ -87,6 +89,14 @@ def section_lines(script: Path) -> list[str]:
     out = [title, "-" * len(title), ""]
     doc = ast.get_docstring(ast.parse(script.read_text())) or "(no description)"
     out += [*literal_commands(doc), ""]
+    if name in RECORDED_BY:
+        return out + [f"Its runs are recorded with those of ``benchmarks/{RECORDED_BY[name]}.py``.", ""]
+    return out + results_lines(name)
+
+
+def results_lines(name: str) -> list[str]:
+    """What ``benchmarks/results/`` holds for the script ``name``: its table, figure and output, as reST."""
+    out: list[str] = []
     found = False
     table = RESULTS / f"{name}.md"
     if table.is_file():
@@ -134,6 +144,24 @@ class Benchmarks(SphinxDirective):
         return container.children
 
 
+class BenchmarkResults(SphinxDirective):
+    """``.. cc-benchmark-results:: <name>``: the recorded results of ``benchmarks/<name>.py`` alone."""
+
+    required_arguments = 1
+
+    def run(self) -> list[nodes.Node]:
+        name = self.arguments[0]
+        if not (BENCHMARKS / f"{name}.py").is_file():
+            raise self.error(f"cc-benchmark-results: benchmarks/{name}.py does not exist")
+        for path in RESULTS.glob(f"{name}.*"):
+            self.env.note_dependency(str(path))
+        container = nodes.Element()
+        nested_parse_with_titles(self.state, StringList(results_lines(name), source="<cc-benchmark-results>"),
+                                 container)
+        return container.children
+
+
 def setup(app: Sphinx) -> dict:
     app.add_directive("cc-benchmarks", Benchmarks)
+    app.add_directive("cc-benchmark-results", BenchmarkResults)
     return {"parallel_read_safe": True, "parallel_write_safe": True}
