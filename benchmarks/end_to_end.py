@@ -98,6 +98,9 @@ def learning_fps(run_dir: Path, warmup: int) -> float:
     with open(run_dir / "logs" / "scalars" / "train" / "fps.csv") as f:
         rows = [(float(r[0]), float(r[1])) for r in csv.reader(f)]
     rows = [(frames, frames / fps) for frames, fps in rows if frames > warmup]  # (frames, seconds since start)
+    if len(rows) < 2:
+        raise ValueError(f"{run_dir} logged {len(rows)} train/fps row(s) after the warm-up of {warmup} frames; "
+                         "expected at least 2 (train longer, or log more often)")
     (f0, t0), (f1, t1) = rows[0], rows[-1]
     return (f1 - f0) / (t1 - t0)
 

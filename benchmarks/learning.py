@@ -181,13 +181,13 @@ def main() -> None:
                  tag=args.tag, paper=args.paper, eval_every=args.eval_every, episodes=args.episodes)
             for seed in args.seeds for impl in args.impl for env in args.envs for loss in args.losses]
     store = args.out / "learning.json"
-    results = {run_key(r): r for r in json.loads(store.read_text())} if store.exists() else {}
     lock = threading.Lock()
     with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as pool:
         futures = [pool.submit(run_one, job, args.out, args.extra, threads) for job in jobs]
         for future in concurrent.futures.as_completed(futures):
             r = future.result()
-            with lock:
+            with lock:  # read again: another invocation may have added runs since
+                results = {run_key(x): x for x in json.loads(store.read_text())} if store.exists() else {}
                 results[run_key(r)] = r
                 store.write_text(json.dumps(list(results.values()), indent=2))
                 write_table(list(results.values()), args.out / "learning.md")
