@@ -196,7 +196,8 @@ def make_env(
             ``module`` first, so that a custom environment it registers can be named.
 
     Keyword Args:
-        seed: environment seed (copy ``i`` of a batch is seeded ``seed + i``).
+        seed: environment seed (copy ``i`` of a gymnasium vector env is seeded ``seed + i``;
+            TorchRL's serial and parallel envs derive each copy's seed from the one before).
         device: device of the environment's tensors.
         normalize_observations: add an :class:`~torchrl.envs.ObservationNorm` whose statistics
             are estimated from ``normalization_frames`` random steps (or taken from
