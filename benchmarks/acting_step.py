@@ -10,8 +10,11 @@ per-call overhead counts as much as its arithmetic. Each acting policy of ``cc-t
 * SAC (sampling): the tanh-normal ``ProbabilisticActor`` (a ``TanhNormal`` built on every
   call) / :class:`~cc_torchrl.modules.TanhNormalSampler` over the same head;
 * SD3 (its Q rule, then Gaussian noise): ``SD3Policy`` and either noise module;
-* DDPG (OU noise): TorchRL's ``OrnsteinUhlenbeckProcessModule`` in both (kept as it is), which
-  shows what OU costs.
+* DDPG (OU noise, ``loss.exploration=ou``): the actor, then TorchRL's
+  ``OrnsteinUhlenbeckProcessModule`` (``eps_init=eps_end=1``, as ``noisy_policy`` built it:
+  its process object, the spec projection hook, the state read, reset and written on every
+  call) / :class:`~cc_torchrl.modules.OrnsteinUhlenbeckExploration` (the same process and
+  state keys as a few tensor operations).
 
 Each row also times the network alone (the actor, or ``SD3Policy``), so that *policy - network*
 is what exploration costs. The input is a single-environment HalfCheetah-v5 tensordict
@@ -44,7 +47,7 @@ from tensordict import TensorDict
 from tensordict.nn import TensorDictSequential
 from torchrl.data import Bounded
 from torchrl.envs.utils import ExplorationType, set_exploration_type
-from torchrl.modules import AdditiveGaussianModule
+from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModule
 
 from benchmarks import _report
 from cc_torchrl.algorithms import spec_named
@@ -73,6 +76,13 @@ def torchrl_gaussian(env, sigma: float) -> AdditiveGaussianModule:
     return noise
 
 
+def torchrl_ou(env, theta: float, sigma: float) -> OrnsteinUhlenbeckProcessModule:
+    """The OU noise the pipeline used before: TorchRL's module, sigma in action units, no annealing."""
+    spec = env.action_spec
+    scale = float((spec.space.high - spec.space.low)[0]) / 2
+    return OrnsteinUhlenbeckProcessModule(spec, theta=theta, sigma=sigma * scale, eps_init=1.0, eps_end=1.0)
+
+
 def build(name: str, hidden: list[int], env) -> dict[str, torch.nn.Module]:
     """``{"network", "before", "after"}`` for one algorithm: the same networks in all three."""
     kw = {"hidden_sizes": hidden}
@@ -90,7 +100,7 @@ def build(name: str, hidden: list[int], env) -> dict[str, torch.nn.Module]:
     after = spec_named(name).acting_policy(loss, LOSS_CFG[name], env)
     network = after[0]
     if name == "ddpg":
-        before = after  # OU noise is TorchRL's module before and after
+        before = TensorDictSequential(network, torchrl_ou(env, LOSS_CFG[name]["ou_theta"], LOSS_CFG[name]["ou_sigma"]))
     else:
         before = TensorDictSequential(network, torchrl_gaussian(env, LOSS_CFG[name]["exploration_noise"]))
     return {"network": network, "before": before, "after": after}
@@ -152,8 +162,6 @@ def time_collectors(names, hidden, rounds: int, frames: int) -> list[dict]:
         env = make_env(ENV_NAME, seed=0)
         torch.manual_seed(0)
         contenders = {k: v for k, v in build(name, hidden, env).items() if k != "network"}
-        if name == "ddpg":
-            contenders = {"after": contenders["after"]}  # one module: nothing to compare
         fps = {key: [] for key in contenders}
         for _ in range(rounds):
             for key, policy in contenders.items():
@@ -185,9 +193,10 @@ def markdown(rows: list[dict], collector_rows: list[dict], threads: int, calls: 
         f"Command: `{command}` (single-environment {ENV_NAME} step: observation 17, action 6; "
         f"ExplorationType.RANDOM, no_grad; {threads} threads; {calls} calls per contender per round, "
         "rounds alternate in one process; median per-round ratio). Before: TorchRL's modules "
-        "(AdditiveGaussianModule, the ProbabilisticActor's TanhNormal); after: the policies "
-        "build_policy builds (GaussianExploration, TanhNormalSampler). DDPG's OU noise is TorchRL's "
-        "module in both. Network: the actor alone (SD3: SD3Policy; SAC: the head writing loc and scale).",
+        "(AdditiveGaussianModule, the ProbabilisticActor's TanhNormal, OrnsteinUhlenbeckProcessModule); "
+        "after: the policies build_policy builds (GaussianExploration, TanhNormalSampler, "
+        "OrnsteinUhlenbeckExploration). Network: the actor alone (SD3: SD3Policy; SAC: the head writing "
+        "loc and scale).",
         "",
         "| policy | hidden | network us/call | before us/call | after us/call | exploration before us | "
         "exploration after us | before / after |",

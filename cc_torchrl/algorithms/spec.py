@@ -17,10 +17,9 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase, TensorDictSequential
 from torch import nn
-from torchrl.modules import OrnsteinUhlenbeckProcessModule
 
 from cc_torchrl.envs import action_scale
-from cc_torchrl.modules import GaussianExploration, make_deterministic_actor
+from cc_torchrl.modules import GaussianExploration, OrnsteinUhlenbeckExploration, make_deterministic_actor
 from cc_torchrl.objectives import ForeachSoftUpdate
 from cc_torchrl.objectives.common import ActorCriticLoss
 
@@ -44,13 +43,16 @@ def noisy_policy(actor: TensorDictModuleBase, cfg: Mapping, env) -> TensorDictMo
     The noise scales are fractions of the action scale, converted here to action units per
     dimension; the noise acts only under ``ExplorationType.RANDOM`` (the collector's mode).
     Gaussian noise is :class:`~cc_torchrl.modules.GaussianExploration` (the draws of TorchRL's
-    ``AdditiveGaussianModule``, without its spec checks on every step); OU noise is TorchRL's
-    :class:`~torchrl.modules.OrnsteinUhlenbeckProcessModule`.
+    ``AdditiveGaussianModule``, without its spec checks on every step); OU noise is
+    :class:`~cc_torchrl.modules.OrnsteinUhlenbeckExploration` (the process of TorchRL's
+    ``OrnsteinUhlenbeckProcessModule`` with ``eps_init=eps_end=1``, its state under the same
+    tensordict keys). OU's ``sigma`` is one number, ``ou_sigma`` times the first dimension's
+    scale: validation requires the same scale in every dimension.
     """
     spec, scale = env.action_spec, action_scale(env)
     if cfg.get("exploration", "gaussian") == "ou":
-        noise = OrnsteinUhlenbeckProcessModule(
-            spec, theta=cfg["ou_theta"], sigma=cfg["ou_sigma"] * float(scale[0]), eps_init=1.0, eps_end=1.0
+        noise = OrnsteinUhlenbeckExploration(
+            spec.space.low, spec.space.high, theta=cfg["ou_theta"], sigma=cfg["ou_sigma"] * float(scale[0])
         )
     else:
         # standard deviation sigma * scale per dimension; sigma as the float32 number TorchRL's module held

@@ -16,7 +16,7 @@ from torch import nn
 from torchrl.data.tensor_specs import TensorSpec
 from torchrl.modules import MLP, ProbabilisticActor, TanhModule, TanhNormal, ValueOperator
 
-from cc_torchrl.modules.acting import GaussianExploration, TanhNormalSampler
+from cc_torchrl.modules.acting import GaussianExploration, OrnsteinUhlenbeckExploration, TanhNormalSampler
 from cc_torchrl.objectives.common import action_bounds
 
 __all__ = [
@@ -26,6 +26,7 @@ __all__ = [
     "make_qvalue",
     "GaussianExploration",
     "TanhNormalSampler",
+    "OrnsteinUhlenbeckExploration",
 ]
 
 #: Activation names accepted by the builders (and by ``network.activation``).

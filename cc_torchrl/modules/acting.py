@@ -10,22 +10,28 @@ tensor expressions over bounds held as buffers:
 
 * :class:`GaussianExploration` adds Gaussian noise to an action and clamps it to the bounds;
 * :class:`TanhNormalSampler` draws SAC's tanh-squashed Gaussian action from the actor's
-  ``loc`` and ``scale`` (or acts with the tanh of ``loc``).
+  ``loc`` and ``scale`` (or acts with the tanh of ``loc``);
+* :class:`OrnsteinUhlenbeckExploration` advances DDPG's Ornstein-Uhlenbeck noise one step,
+  its state in the tensordict under TorchRL's keys, and adds it to the action, replacing
+  :class:`~torchrl.modules.OrnsteinUhlenbeckProcessModule`.
 
-Both draw their noise with the same call, in the same order, as the TorchRL modules they
-replace, so the same seed gives the same actions, bit for bit (``tests/modules``).
+Each draws its noise with the same call, in the same order, as the TorchRL module it
+replaces, so the same seed gives the same actions, bit for bit (``tests/modules``).
 """
 
 from __future__ import annotations
 
+import math
+import warnings
+
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
-from tensordict.utils import NestedKey
+from tensordict.utils import NestedKey, expand_right
 from torch import Tensor
 from torchrl.envs.utils import ExplorationType, exploration_type
 
-__all__ = ["GaussianExploration", "TanhNormalSampler"]
+__all__ = ["GaussianExploration", "TanhNormalSampler", "OrnsteinUhlenbeckExploration"]
 
 
 def _as_tensor(name: str, value, owner: str, like: Tensor | None = None) -> Tensor:
@@ -61,8 +67,9 @@ def _bounds(low, high, owner: str) -> tuple[Tensor, Tensor]:
     return low, high
 
 
-def _per_dimension(name: str, value, low: Tensor, owner: str, *, positive: bool) -> Tensor:
-    """``value`` (a number or a tensor broadcastable to ``low``), finite and ``>= 0`` (``> 0``)."""
+def _per_dimension(name: str, value, low: Tensor, owner: str, *, positive: bool | None) -> Tensor:
+    """``value`` (a number or a tensor broadcastable to ``low``), finite and ``>= 0`` (``> 0``;
+    ``positive=None``: finite, of either sign)."""
     tensor = _as_tensor(name, value, owner, like=low)
     try:
         fits = torch.broadcast_shapes(tensor.shape, low.shape) == low.shape
@@ -71,11 +78,18 @@ def _per_dimension(name: str, value, low: Tensor, owner: str, *, positive: bool)
     if not fits:
         raise ValueError(f"{owner}: {name} has shape {tuple(tensor.shape)}; expected a number or a shape that "
                          f"broadcasts to the bounds' {tuple(low.shape)}.")
-    bad = ~tensor.isfinite() | ((tensor <= 0) if positive else (tensor < 0))
+    bad = ~tensor.isfinite()
+    if positive is not None:
+        bad |= (tensor <= 0) if positive else (tensor < 0)
     if bool(bad.any()):
-        expected = "finite and > 0" if positive else "finite and >= 0"
+        expected = "finite" if positive is None else "finite and > 0" if positive else "finite and >= 0"
         raise ValueError(f"{owner}: {name}={tensor.tolist()!r} is not supported; expected values {expected}.")
     return tensor
+
+
+def _key_tuple(key: NestedKey) -> tuple:
+    """A nested key as a tuple (``"a"`` and ``("a",)`` are one key)."""
+    return key if isinstance(key, tuple) else (key,)
 
 
 def _powers_of_two(tensor: Tensor) -> bool:
@@ -331,4 +345,184 @@ class TanhNormalSampler(TensorDictModuleBase):
         if self._affine:
             action = (self.half_width * action).add_(self.mid)
         tensordict.set(self.action_key, action)
+        return tensordict
+
+
+class OrnsteinUhlenbeckExploration(TensorDictModuleBase):
+    r"""Ornstein-Uhlenbeck exploration noise (DDPG's), its state carried in the tensordict.
+
+    Each call advances the process one step and adds it to the action:
+
+    .. math::
+
+        n_t = n_{t-1} + \theta\,(\mu - n_{t-1})\,dt + \sigma \sqrt{dt}\;\epsilon_t,
+        \qquad \epsilon_t \sim \mathcal N(0, I), \qquad
+        a_t = \operatorname{clamp}(a_t^{\text{actor}} + n_t, \text{low}, \text{high}).
+
+    This is TorchRL's :class:`~torchrl.modules.OrnsteinUhlenbeckProcessModule` as the
+    pipeline configured it (``eps_init=eps_end=1``, no annealing of ``sigma``, ``x0=0``),
+    in a few tensor operations:
+
+    * the state is two entries of the tensordict, TorchRL's keys: the previous noise
+      (``"_ou_prev_noise"``, the action's shape) and the step count (``"_ou_steps"``, the
+      batch's shape, ``int64``). Where the step count is missing (the first call) both start
+      at zero; the collector carries both from one step to the next (it finds them with the
+      trial call it makes to a policy without a spec, and leaves them out of the batches it
+      yields, as private keys);
+    * where ``is_init_key`` (an :class:`~torchrl.envs.InitTracker`'s flag, per copy of a
+      batched environment) is True, the noise and the step count restart at zero before the
+      step, for that copy alone; a flag of shape ``[*batch, 1]`` is squeezed, one with fewer
+      dimensions than the batch is expanded on the right, one with more is reduced by "any",
+      as TorchRL does. Without the flag nothing is ever reset (a warning is issued once);
+    * it acts where ``torchrl.envs.utils.exploration_type()`` is ``RANDOM`` or ``None`` (a
+      collector's mode), TorchRL's condition; in any other mode the action, the state and the
+      generator are left alone;
+    * the noisy action is clamped to the bounds, which is what TorchRL's projection onto the
+      spec does (it clamps where the action is outside). Unlike TorchRL's module, it neither
+      checks the action against the spec first nor projects the actor's action in the other
+      modes (an actor squashed by a tanh is inside its bounds).
+
+    The noise is one ``torch.randn_like`` per call, and the arithmetic is TorchRL's, in its
+    order: ``prev + (theta * (mu - prev)) * dt``, plus ``(sigma * sqrt(dt)) * eps`` with
+    ``sqrt(dt)`` taken in double precision; ``theta``, ``sigma``, ``mu`` and ``dt`` are held in
+    the bounds' dtype, the float32 to which TorchRL's Python numbers are rounded when they
+    multiply float32 tensors. The same seed gives TorchRL's float32 actions and state, bit for
+    bit, alone and inside a collector, batched or not (``tests/modules``). What differs: TorchRL
+    starts the state in the default dtype, this module in the action's (the same for float32
+    actions); the step count is kept for TorchRL's sake (its ``sigma`` annealing, which the
+    pipeline leaves off, reads it) and there is no ``step()`` (the annealing of ``eps``). The
+    bounds and the process's parameters are buffers: ``.to(device)`` moves them.
+
+    Args:
+        low: the lower action bound per dimension (a tensor of the action's trailing shape).
+        high: the upper bound, of ``low``'s shape, above it in every dimension; either bound
+            may be infinite.
+        theta: the rate of mean reversion, ``>= 0``: a number or a tensor broadcastable to
+            the bounds.
+        sigma: the noise scale in action units, ``>= 0``: a number or a tensor broadcastable to
+            the bounds.
+        mu: the mean the process reverts to, finite.
+        dt: the time step, a number ``> 0`` (TorchRL's default, ``0.01``).
+
+    Keyword Args:
+        action_key: the key the action is read from and written to.
+        is_init_key: the key of the episode-start flag.
+        noise_key: where the previous noise is kept.
+        steps_key: where the step count is kept.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl.envs.utils import ExplorationType, set_exploration_type
+        >>> ou = OrnsteinUhlenbeckExploration(-torch.ones(2), torch.ones(2), theta=0.15, sigma=0.2)
+        >>> td = TensorDict({"action": torch.zeros(3, 2), "is_init": torch.ones(3, 1, dtype=torch.bool)}, [3])
+        >>> with set_exploration_type(ExplorationType.RANDOM):
+        ...     td = ou(td)
+        ...     td["action"] = torch.zeros(3, 2)  # the actor's next action
+        ...     td["is_init"] = torch.tensor([[False], [True], [False]])  # copy 1 starts an episode
+        ...     td = ou(td)
+        >>> td["_ou_steps"]
+        tensor([2, 1, 2])
+        >>> bool((td["action"] == td["_ou_prev_noise"]).all())  # the actor's action was 0
+        True
+        >>> with set_exploration_type(ExplorationType.DETERMINISTIC):
+        ...     ou(TensorDict({"action": torch.zeros(2)}, []))["action"]
+        tensor([0., 0.])
+    """
+
+    def __init__(
+        self,
+        low,
+        high,
+        theta=0.15,
+        sigma=0.2,
+        mu=0.0,
+        dt: float = 1e-2,
+        *,
+        action_key: NestedKey = "action",
+        is_init_key: NestedKey = "is_init",
+        noise_key: NestedKey = "_ou_prev_noise",
+        steps_key: NestedKey = "_ou_steps",
+    ) -> None:
+        owner = type(self).__name__
+        low, high = _bounds(low, high, owner)
+        theta = _per_dimension("theta", theta, low, owner, positive=False)
+        sigma = _per_dimension("sigma", sigma, low, owner, positive=False)
+        mu = _per_dimension("mu", mu, low, owner, positive=None)
+        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
+            raise ValueError(f"{owner}: dt={dt!r} is not supported; expected a finite number > 0.")
+        keys = {"action_key": action_key, "noise_key": noise_key, "steps_key": steps_key}
+        if len({_key_tuple(k) for k in keys.values()}) != len(keys):
+            raise ValueError(f"{owner}: {', '.join(f'{k}={v!r}' for k, v in keys.items())} are not supported; "
+                             "expected three different keys.")
+        super().__init__()
+        self.action_key, self.is_init_key = action_key, is_init_key
+        self.noise_key, self.steps_key = noise_key, steps_key
+        self.in_keys = [action_key]
+        self.out_keys = [action_key, noise_key, steps_key]
+        self.register_buffer("low", low)
+        self.register_buffer("high", high)
+        self.register_buffer("theta", theta)
+        self.register_buffer("sigma", sigma)
+        self.register_buffer("mu", mu)
+        self.register_buffer("dt", torch.tensor(float(dt), dtype=low.dtype))
+        #: ``sigma * sqrt(dt)``: the standard deviation of one step's increment, in action units
+        self.register_buffer("diffusion", sigma * math.sqrt(float(dt)))
+        self._warned = False
+
+    def extra_repr(self) -> str:
+        return (f"action_key={self.action_key!r}, theta={self.theta.tolist()}, sigma={self.sigma.tolist()}, "
+                f"mu={self.mu.tolist()}, dt={self.dt.item():g}")
+
+    def _batch_shape(self, tensordict: TensorDictBase) -> torch.Size:
+        """The batch shape of the tensordict the action lives in (TorchRL's step-count shape)."""
+        key = self.action_key
+        if isinstance(key, tuple) and len(key) > 1:
+            return tensordict.get(key[:-1]).batch_size
+        return tensordict.batch_size
+
+    def _reset_mask(self, is_init: Tensor, batch: torch.Size) -> Tensor:
+        """``is_init`` brought to the batch shape, as TorchRL's process brings it."""
+        if is_init.dim() > 1 and is_init.shape[-1] == 1:
+            is_init = is_init.squeeze(-1)
+        if len(batch) >= is_init.dim():
+            try:
+                is_init = expand_right(is_init, batch)
+            except RuntimeError:
+                pass  # the shapes do not fit: reported below
+        else:
+            is_init = is_init.sum(tuple(range(len(batch), is_init.dim())), dtype=torch.bool)
+        if is_init.shape != batch:
+            raise ValueError(f"{type(self).__name__}: {self.is_init_key!r} has shape {tuple(is_init.shape)} where "
+                             f"the action's batch is {tuple(batch)}; expected a flag per batch element.")
+        return is_init
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Advance the process one step and write the noisy action and the state (under ``RANDOM``)."""
+        mode = exploration_type()
+        if mode is not ExplorationType.RANDOM and mode is not None:
+            return tensordict
+        action = tensordict.get(self.action_key)
+        steps = tensordict.get(self.steps_key, None)
+        if steps is None:
+            prev = torch.zeros_like(action)
+            steps = torch.zeros(self._batch_shape(tensordict), dtype=torch.long, device=action.device)
+        else:
+            prev = tensordict.get(self.noise_key)
+        is_init = tensordict.get(self.is_init_key, None)
+        if is_init is not None:
+            mask = self._reset_mask(is_init, self._batch_shape(tensordict))
+            steps = steps.masked_fill(mask, 0)
+            prev = prev.masked_fill(mask.reshape(mask.shape + (1,) * (prev.dim() - mask.dim())), 0)
+        elif not self._warned:
+            self._warned = True
+            warnings.warn(f"{type(self).__name__}: the tensordict has no {self.is_init_key!r} entry, so the noise "
+                          "is never reset at episode starts; add torchrl.envs.InitTracker to the environment.",
+                          stacklevel=2)
+        # TorchRL's order: prev + (theta * (mu - prev)) * dt + (sigma * sqrt(dt)) * eps
+        noise = torch.sub(self.mu, prev).mul_(self.theta).mul_(self.dt).add_(prev)
+        noise.add_(torch.randn_like(prev).mul_(self.diffusion))
+        tensordict.set(self.noise_key, noise)
+        tensordict.set(self.action_key, torch.clamp(action + noise, self.low, self.high))
+        tensordict.set(self.steps_key, steps + 1)
         return tensordict

@@ -1,9 +1,10 @@
 """The lean acting modules give the actions of the TorchRL modules they replace, bit for bit.
 
 ``GaussianExploration`` against ``AdditiveGaussianModule``, ``TanhNormalSampler`` against the
-tanh-normal ``ProbabilisticActor``: the same seed gives the same actions, in every exploration
-mode, on their own and inside a collector; plus the bounds, the modes, the live parameters and
-the constructor's errors.
+tanh-normal ``ProbabilisticActor``, ``OrnsteinUhlenbeckExploration`` against
+``OrnsteinUhlenbeckProcessModule``: the same seed gives the same actions, in every exploration
+mode, on their own and inside a collector (OU's also on three copies, with resets); plus the
+bounds, the modes, the live parameters, OU's state and resets, and the constructor's errors.
 """
 
 import pytest
@@ -23,6 +24,7 @@ from torchrl.modules import (
 
 from cc_torchrl.modules import (
     GaussianExploration,
+    OrnsteinUhlenbeckExploration,
     TanhNormalSampler,
     make_deterministic_actor,
     make_qvalue,
@@ -406,13 +408,18 @@ def test_noisy_policy_gaussian_collects_what_the_torchrl_module_collected():
     assert not torch.equal(ours["action"], act(actor, ours.select("observation"), DETERMINISTIC)["action"])
 
 
-def test_noisy_policy_keeps_torchrl_ou_noise():
+def test_noisy_policy_ou_is_the_lean_module_with_the_configured_process():
     from cc_torchrl.algorithms.spec import noisy_policy
 
     env = _pendulum()
     actor = make_deterministic_actor(3, env.action_spec, hidden_sizes=(16,))
-    policy = noisy_policy(actor, {"exploration": "ou", "ou_theta": 0.15, "ou_sigma": 0.2}, env)
-    assert isinstance(policy[-1], OrnsteinUhlenbeckProcessModule)
+    policy = noisy_policy(actor, {"exploration": "ou", "ou_theta": 0.3, "ou_sigma": 0.2}, env)
+    noise = policy[-1]
+    assert isinstance(noise, OrnsteinUhlenbeckExploration)
+    # sigma in action units (Pendulum's scale is 2), theta as given, TorchRL's dt, mu = 0
+    assert noise.sigma.item() == torch.tensor(0.4).item() and noise.theta.item() == torch.tensor(0.3).item()
+    assert noise.dt.item() == torch.tensor(0.01).item() and noise.mu.item() == 0
+    assert torch.equal(noise.low, env.action_spec.space.low) and torch.equal(noise.high, env.action_spec.space.high)
 
 
 def test_sac_acting_policy_collects_what_the_probabilistic_actor_collected():
@@ -461,3 +468,331 @@ def test_both_modules_pickle_for_the_collector_workers():
     for module, inputs in ((sampler, td), (noise, TensorDict({"action": actions(low, high, (4,))}, [4]))):
         copy = pickle.loads(pickle.dumps(module))
         assert torch.equal(act(copy, inputs, RANDOM, 2)["action"], act(module, inputs, RANDOM, 2)["action"])
+
+
+# -- OrnsteinUhlenbeckExploration -------------------------------------------------------------
+
+OU_STATE = ("action", "_ou_prev_noise", "_ou_steps")
+
+
+def torchrl_ou(low, high, theta: float, sigma: float) -> OrnsteinUhlenbeckProcessModule:
+    """The OU noise ``noisy_policy`` built before: TorchRL's module, no annealing."""
+    return OrnsteinUhlenbeckProcessModule(Bounded(low, high, low.shape), theta=theta, sigma=sigma,
+                                          eps_init=1.0, eps_end=1.0)
+
+
+def ou_steps(module, low, high, batch, steps: int, *, reset_rate=0.1, flag_shape=None, seed=0, mode=RANDOM):
+    """Run ``module`` for ``steps`` calls on one tensordict that carries its state, as a collector
+    does: a new in-bounds action each step, ``is_init`` True at the first step and then at random
+    (per batch element); the per-step outputs (cloned) are returned."""
+    g = torch.Generator().manual_seed(seed)
+    flag_shape = (*batch, 1) if flag_shape is None else flag_shape
+    td = TensorDict({}, list(batch))
+    out = []
+    for step in range(steps):
+        td["action"] = actions(low, high, batch, seed=seed * 1000 + step)
+        if reset_rate is not None:
+            td["is_init"] = torch.rand(flag_shape, generator=g) < reset_rate if step else torch.ones(flag_shape,
+                                                                                                       dtype=torch.bool)
+        td = act(module, td, mode, seed=seed * 1000 + step)
+        out.append(td.clone())
+    return out
+
+
+@pytest.mark.parametrize("theta, sigma", [(0.15, 0.2), (0.9, 0.37), (0.0, 3.0)])
+@pytest.mark.parametrize("batch", BATCHES, ids=str)
+@pytest.mark.parametrize("task", sorted(BOUNDS))
+def test_ou_equals_torchrl_module_bit_for_bit(task, batch, theta, sigma):
+    low, high = BOUNDS[task]
+    theirs = ou_steps(torchrl_ou(low, high, theta, sigma), low, high, batch, 40)
+    ours = ou_steps(OrnsteinUhlenbeckExploration(low, high, theta=theta, sigma=sigma), low, high, batch, 40)
+    for step, (got, expected) in enumerate(zip(ours, theirs, strict=True)):
+        for key in OU_STATE:
+            assert got[key].dtype == expected[key].dtype and got[key].shape == expected[key].shape, (step, key)
+            assert torch.equal(got[key], expected[key]), (step, key, (got[key] - expected[key]).abs().max())
+    # the process ran: the state was carried (steps beyond 1) and reset (steps back to 1)
+    counts = torch.stack([td["_ou_steps"] for td in ours])
+    assert counts.max() > 3 and (counts[1:] == 1).any()
+    assert not torch.equal(ours[-1]["action"], actions(low, high, batch, seed=39))
+
+
+@pytest.mark.parametrize("batch, flag_shape", [((), (1,)), ((), ()), ((4,), (4,)), ((4,), (4, 3)), ((2, 3), (2, 3))],
+                         ids=str)
+def test_ou_brings_is_init_to_the_batch_shape_as_torchrl_does(batch, flag_shape):
+    low, high = BOUNDS["mixed"]
+    theirs = ou_steps(torchrl_ou(low, high, 0.5, 0.4), low, high, batch, 25, reset_rate=0.3, flag_shape=flag_shape)
+    ours = ou_steps(OrnsteinUhlenbeckExploration(low, high, theta=0.5, sigma=0.4), low, high, batch, 25,
+                    reset_rate=0.3, flag_shape=flag_shape)
+    for got, expected in zip(ours, theirs, strict=True):
+        for key in OU_STATE:
+            assert torch.equal(got[key], expected[key]), key
+
+
+def test_ou_without_is_init_never_resets_warns_once_and_equals_torchrl():
+    low, high = BOUNDS["halfcheetah"]
+    with pytest.warns(UserWarning, match="is_init"):
+        theirs = ou_steps(torchrl_ou(low, high, 0.15, 0.2), low, high, (3,), 20, reset_rate=None)
+    ours_module = OrnsteinUhlenbeckExploration(low, high, theta=0.15, sigma=0.2)
+    with pytest.warns(UserWarning, match="no 'is_init' entry") as record:
+        ours = ou_steps(ours_module, low, high, (3,), 20, reset_rate=None)
+    assert len([w for w in record if "is_init" in str(w.message)]) == 1
+    for got, expected in zip(ours, theirs, strict=True):
+        for key in OU_STATE:
+            assert torch.equal(got[key], expected[key]), key
+    assert (ours[-1]["_ou_steps"] == 20).all()
+
+
+def test_ou_follows_the_recursion_by_hand_and_restarts_each_copy_on_its_own():
+    f64 = torch.float64
+    low, high = torch.full((3,), -1e3, dtype=f64), torch.full((3,), 1e3, dtype=f64)  # far away: no clamping
+    theta, sigma = torch.tensor([0.15, 1.0, 5.0], dtype=f64), torch.tensor([0.2, 0.05, 1.0], dtype=f64)
+    mu, dt = 0.5, 0.05
+    ou = OrnsteinUhlenbeckExploration(low, high, theta=theta, sigma=sigma, mu=mu, dt=dt)
+    td = TensorDict({"action": torch.zeros(4, 3, dtype=torch.float64)}, [4])
+    expected = torch.zeros(4, 3, dtype=torch.float64)
+    for step in range(30):
+        init = torch.tensor([step == 0, step % 7 == 0, step == 0, step % 3 == 0]).unsqueeze(-1)
+        td["action"], td["is_init"] = torch.full((4, 3), 10.0, dtype=torch.float64), init
+        td = act(ou, td, RANDOM, seed=step)
+        torch.manual_seed(step)
+        expected = torch.where(init, 0.0, expected)
+        expected = expected + theta * (mu - expected) * dt + sigma * dt**0.5 * torch.randn(4, 3, dtype=f64)
+        torch.testing.assert_close(td["_ou_prev_noise"], expected, rtol=1e-12, atol=1e-12)
+        torch.testing.assert_close(td["action"], 10.0 + expected, rtol=1e-12, atol=1e-12)
+    assert td["_ou_steps"].tolist() == [30, 2, 30, 3]
+
+
+def test_ou_leaves_the_global_generator_where_torchrl_leaves_it():
+    low, high = BOUNDS["mixed"]
+    for module in (torchrl_ou(low, high, 0.15, 0.3), OrnsteinUhlenbeckExploration(low, high, sigma=0.3)):
+        ou_steps(module, low, high, (5,), 3)
+        if isinstance(module, OrnsteinUhlenbeckProcessModule):
+            after_theirs = torch.rand(4)
+    assert torch.equal(torch.rand(4), after_theirs)
+
+
+@pytest.mark.parametrize("mode", [RANDOM, None])
+def test_ou_acts_under_random_and_no_exploration_type(mode):
+    low, high = BOUNDS["halfcheetah"]
+    ou = OrnsteinUhlenbeckExploration(low, high, sigma=0.2)
+    td = TensorDict({"action": torch.zeros(4, 6), "is_init": torch.ones(4, 1, dtype=torch.bool)}, [4])
+    torch.manual_seed(0)
+    with torch.no_grad():
+        if mode is None:
+            out = ou(td.clone())
+        else:
+            with set_exploration_type(mode):
+                out = ou(td.clone())
+    torch.manual_seed(0)
+    first = torch.randn(4, 6) * (torch.tensor(0.2) * 0.1)  # from zero, one step: sigma * sqrt(dt) * eps
+    assert torch.equal(out["action"], first) and torch.equal(out["_ou_prev_noise"], first)
+    assert out["_ou_steps"].tolist() == [1, 1, 1, 1]
+
+
+@pytest.mark.parametrize("mode", [DETERMINISTIC, ExplorationType.MODE, ExplorationType.MEAN])
+def test_ou_leaves_the_action_the_state_and_the_generator_alone_in_other_modes(mode):
+    low, high = BOUNDS["mixed"]
+    ou = OrnsteinUhlenbeckExploration(low, high, sigma=0.5)
+    td = ou_steps(ou, low, high, (3,), 4)[-1]
+    state = torch.get_rng_state()
+    out = act(ou, td, mode)
+    assert torch.equal(torch.get_rng_state(), state)
+    for key in OU_STATE:
+        assert torch.equal(out[key], td[key]), key
+    fresh = TensorDict({"action": actions(low, high, (3,))}, [3])
+    assert set(act(ou, fresh, mode).keys()) == {"action"}
+
+
+def test_ou_clamps_the_action_to_the_bounds_and_keeps_the_noise_unclamped():
+    low, high = BOUNDS["mixed"]
+    ou = OrnsteinUhlenbeckExploration(low, high, theta=0.0, sigma=200.0)
+    steps = ou_steps(ou, low, high, (2000,), 3, reset_rate=0.0)
+    out = steps[-1]
+    assert ((out["action"] >= low) & (out["action"] <= high)).all()
+    assert (out["action"] == low).any(0).all() and (out["action"] == high).any(0).all(), "large noise hits both bounds"
+    assert out["_ou_prev_noise"].abs().max() > 10 * (high - low).max(), "the state is the process, not the clamp"
+
+
+def test_ou_is_autocorrelated_and_has_the_stationary_spread_of_the_process():
+    theta, sigma, dt = 2.0, 0.5, 0.05
+    ou = OrnsteinUhlenbeckExploration(torch.full((1,), -1e3), torch.full((1,), 1e3), theta=theta, sigma=sigma, dt=dt)
+    td = TensorDict({"action": torch.zeros(20_000, 1), "is_init": torch.zeros(20_000, 1, dtype=torch.bool)}, [20_000])
+    noise = []
+    torch.manual_seed(0)
+    with torch.no_grad(), set_exploration_type(RANDOM):
+        for _ in range(200):
+            td["action"] = torch.zeros(20_000, 1)
+            noise.append(ou(td)["_ou_prev_noise"].clone())
+    a, b = noise[-2].squeeze(-1), noise[-1].squeeze(-1)
+    keep = 1 - theta * dt
+    stationary_std = sigma * (dt / (1 - keep**2)) ** 0.5
+    assert abs(float(b.std()) - stationary_std) < 0.02 * stationary_std
+    assert abs(float(torch.corrcoef(torch.stack([a, b]))[0, 1]) - keep) < 0.01
+
+
+def test_ou_buffers_follow_the_module():
+    low, high = BOUNDS["pendulum"]
+    ou = OrnsteinUhlenbeckExploration(low, high, theta=0.15, sigma=0.4)
+    assert set(ou.state_dict()) == {"low", "high", "theta", "sigma", "mu", "dt", "diffusion"}
+    assert ou.diffusion.item() == (torch.tensor(0.4) * 0.1).item()
+    ou = ou.to(torch.float64)
+    assert all(b.dtype == torch.float64 for b in ou.buffers())
+    out = ou_steps(ou, low.double(), high.double(), (2,), 2)[-1]
+    assert out["action"].dtype == out["_ou_prev_noise"].dtype == torch.float64 and out["_ou_steps"].dtype == torch.int64
+    if torch.cuda.is_available():
+        ou = ou.to("cuda")
+        td = TensorDict({"action": torch.zeros(2, 1, dtype=torch.float64, device="cuda"),
+                         "is_init": torch.ones(2, 1, dtype=torch.bool, device="cuda")}, [2], device="cuda")
+        out = act(ou, td, RANDOM)
+        assert out["action"].device.type == out["_ou_prev_noise"].device.type == out["_ou_steps"].device.type == "cuda"
+
+
+def test_ou_keys_and_nested_actions():
+    ou = OrnsteinUhlenbeckExploration(-torch.ones(2), torch.ones(2), sigma=0.2, action_key=("agent", "act"),
+                                      is_init_key=("agent", "start"), noise_key="n", steps_key=("agent", "k"))
+    assert ou.in_keys == [("agent", "act")] and ou.out_keys == [("agent", "act"), "n", ("agent", "k")]
+    td = TensorDict({"agent": TensorDict({"act": torch.zeros(5, 2), "start": torch.ones(5, 1, dtype=torch.bool)},
+                                         [5])}, [])
+    out = act(ou, td, RANDOM, seed=0)
+    assert out["agent", "k"].shape == (5,) and (out["agent", "k"] == 1).all()  # the action's own batch
+    torch.manual_seed(0)
+    assert torch.equal(out["n"], torch.randn(5, 2) * (torch.tensor(0.2) * 0.1))
+    assert torch.equal(out["agent", "act"], out["n"])
+
+
+@pytest.mark.parametrize("flag_shape, reduced", [((3, 5), (3,)), ((5,), (5,))])
+def test_ou_rejects_an_is_init_of_another_batch(flag_shape, reduced):
+    ou = OrnsteinUhlenbeckExploration(-torch.ones(2), torch.ones(2), action_key=("agent", "action"))
+    td = TensorDict({"agent": TensorDict({"action": torch.zeros(4, 2)}, [4]),
+                     "is_init": torch.ones(flag_shape, dtype=torch.bool)}, [])
+    with pytest.raises(ValueError, match=rf"'is_init' has shape \({reduced[0]},\) where the action's batch is "
+                                         r"\(4,\); expected a flag per batch element"):
+        act(ou, td, RANDOM)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"theta": -0.1}, r"theta=-0\.1\d* is not supported; expected values finite and >= 0"),
+        ({"sigma": -1.0}, r"sigma=-1\.0 is not supported; expected values finite and >= 0"),
+        ({"sigma": float("inf")}, r"sigma=inf is not supported"),
+        ({"sigma": torch.ones(3)}, r"sigma has shape \(3,\); expected a number or a shape that broadcasts"),
+        ({"mu": float("nan")}, r"mu=nan is not supported; expected values finite\."),
+        ({"mu": "zero"}, r"mu='zero' is not supported; expected a number or a tensor"),
+        ({"dt": 0.0}, r"dt=0\.0 is not supported; expected a finite number > 0"),
+        ({"dt": torch.tensor(0.01)}, r"dt=tensor\(0\.0100\) is not supported; expected a finite number > 0"),
+        ({"dt": True}, r"dt=True is not supported"),
+        ({"low": torch.tensor([-1.0, 1.0])}, r"low=\[-1\.0, 1\.0\] is not below high=\[1\.0, 1\.0\]"),
+        ({"low": -torch.ones(3)}, r"high has shape \(2,\) and low \(3,\); expected one shape"),
+        ({"noise_key": "action"}, r"action_key='action', noise_key='action', steps_key='_ou_steps' are not "
+                                  r"supported; expected three different keys"),
+        ({"steps_key": ("_ou_prev_noise",)}, r"expected three different keys"),
+    ],
+)
+def test_ou_rejects_bad_arguments_by_name(kwargs, match):
+    args = {"low": -torch.ones(2), "high": torch.ones(2), **kwargs}
+    with pytest.raises(ValueError, match=match):
+        OrnsteinUhlenbeckExploration(**args)
+
+
+def _ou_policies(env, theta=0.15, sigma=0.2):
+    """The OU policy ``noisy_policy`` builds now, and the one it built before (TorchRL's module)."""
+    from cc_torchrl.algorithms.spec import noisy_policy
+    from cc_torchrl.envs import action_scale, observation_dim
+
+    torch.manual_seed(0)
+    actor = make_deterministic_actor(observation_dim(env), env.action_spec, hidden_sizes=(16,))
+    ours = noisy_policy(actor, {"exploration": "ou", "ou_theta": theta, "ou_sigma": sigma}, env)
+    low, high = env.action_spec.space.low, env.action_spec.space.high
+    theirs = TensorDictSequential(actor, torchrl_ou(low, high, theta, sigma * float(action_scale(env)[0])))
+    return actor, ours, theirs
+
+
+def _check_ou_collected(ours, theirs, actor, resets_per_copy, theta, diffusion):
+    assert set(ours.keys(True, True)) == set(theirs.keys(True, True))
+    assert not any(str(k).startswith("_ou") for k in ours.keys()), "the collector leaves the private state keys out"
+    for key in ("action", ("next", "observation"), "is_init"):
+        assert torch.equal(ours[key], theirs[key]), key
+    starts = ours["is_init"].squeeze(-1)
+    assert (starts.sum(-1) >= resets_per_copy).all(), "each copy started an episode inside the batch"
+    # the noise is a carried process: between two steps of an episode, n_t - (1 - theta dt) n_{t-1}
+    # is one increment, of standard deviation sigma sqrt(dt) (it would be 1.4 times that if the
+    # state were lost between steps)
+    noise = (ours["action"] - act(actor, ours.select("observation"), DETERMINISTIC)["action"]).squeeze(-1)
+    increments = (noise[..., 1:] - (1 - theta * 0.01) * noise[..., :-1])[~starts[..., 1:]]
+    assert abs(float(increments.std()) / diffusion - 1) < 0.15, float(increments.std()) / diffusion
+
+
+def test_ou_collects_what_the_torchrl_module_collected():
+    env = _pendulum()
+    actor, ours, theirs = _ou_policies(env)
+    assert isinstance(ours[-1], OrnsteinUhlenbeckExploration)
+    got, expected = _collect(_pendulum(), ours, 3, frames=300), _collect(_pendulum(), theirs, 3, frames=300)
+    # Pendulum's episodes are 200 steps; its action scale is 2
+    _check_ou_collected(got, expected, actor, resets_per_copy=2, theta=0.15, diffusion=0.2 * 2 * 0.1)
+
+
+@pytest.mark.parametrize("name, kwargs, frames, resets", [
+    ("Pendulum-v1", {}, 630, 2),                           # the three copies restart at step 200
+    ("Pendulum-v1", {"max_episode_steps": 30, "vectorization": "serial"}, 300, 4),
+    ("InvertedPendulum-v5", {}, 300, 4),                   # copies fall, and restart, at their own steps
+])
+def test_ou_collects_what_the_torchrl_module_collected_on_three_copies(name, kwargs, frames, resets):
+    from cc_torchrl.envs import action_scale, make_env
+
+    if name.startswith("Inverted"):
+        pytest.importorskip("mujoco")
+    single = make_env(name, seed=0, **{k: v for k, v in kwargs.items() if k != "vectorization"})
+    actor, ours, theirs = _ou_policies(single)  # the pipeline builds its policy from one copy
+    got = _collect(make_env(name, seed=0, num_envs=3, **kwargs), ours, 3, frames=frames)
+    expected = _collect(make_env(name, seed=0, num_envs=3, **kwargs), theirs, 3, frames=frames)
+    assert got.batch_size == (3, frames // 3)
+    scale = float(action_scale(single)[0])
+    _check_ou_collected(got, expected, actor, resets_per_copy=resets, theta=0.15, diffusion=0.2 * scale * 0.1)
+    if name.startswith("Inverted"):
+        starts = got["is_init"].squeeze(-1)
+        assert not all(torch.equal(starts[0], starts[i]) for i in (1, 2)), "the copies restart at different steps"
+
+
+def test_ou_evaluation_acts_with_the_actor():
+    from cc_torchrl.trainers.builders import build_loss, build_policy
+    from cc_torchrl.trainers.evaluation import evaluate
+    from tests.conftest import compose_config, tiny
+
+    cfg = compose_config(tiny(["loss.exploration=ou"], "ddpg"))
+    env = _pendulum()
+    torch.manual_seed(0)
+    loss = build_loss(cfg.loss, cfg.network, env, env_name="Pendulum-v1")
+    policy = build_policy(loss, cfg.loss, env)
+    assert isinstance(policy[-1], OrnsteinUhlenbeckExploration)
+    td = env.reset()
+    with torch.no_grad(), set_exploration_type(DETERMINISTIC):
+        assert torch.equal(policy(td.clone())["action"], loss.actor_network(td.clone())["action"])
+    assert evaluate(_pendulum(), policy, episodes=1, max_steps=30) == evaluate(
+        _pendulum(), loss.actor_network, episodes=1, max_steps=30)
+
+
+def test_ou_pickles_for_the_collector_workers():
+    import pickle
+
+    low, high = BOUNDS["mixed"]
+    ou = OrnsteinUhlenbeckExploration(low, high, theta=0.3, sigma=torch.tensor([0.1, 0.2, 0.3, 0.4]))
+    copy = pickle.loads(pickle.dumps(ou))
+    for got, expected in zip(ou_steps(copy, low, high, (4,), 5), ou_steps(ou, low, high, (4,), 5), strict=True):
+        for key in OU_STATE:
+            assert torch.equal(got[key], expected[key]), key
+
+
+@pytest.mark.parametrize("num_envs", [1, 3])
+def test_ddpg_ou_runs_and_resumes_in_the_pipeline(tmp_path, num_envs):
+    import json
+
+    from cc_torchrl.trainers.loop import train
+    from tests.conftest import compose_config, tiny
+
+    overrides = ["loss.exploration=ou", f"collector.num_envs={num_envs}", "collector.frames_per_batch=48",
+                 "collector.init_random_frames=48", "checkpoint.every=96", "eval.episodes=0"]
+    train(compose_config(tiny(["collector.total_frames=96", *overrides], "ddpg")), tmp_path)
+    summary = train(compose_config(tiny(["resume=true", "collector.total_frames=192", *overrides], "ddpg")), tmp_path)
+    assert (summary["frames"], summary["resumed_from_frames"]) == (192, 96)
+    assert json.loads((tmp_path / "summary.json").read_text())["frames"] == 192
