@@ -29,6 +29,7 @@ import csv
 import json
 import math
 import os
+import re
 import subprocess
 import sys
 import threading
@@ -123,11 +124,29 @@ def write_table(results: list[dict], path: Path) -> str:
         best = max(r["best_eval_return"] for r in runs)
         wall = sum(r["wall_time_s"] for r in runs) / len(runs)
         fps = sum(r["fps"] for r in runs) / len(runs)
-        published = PUBLISHED_100K.get((env, loss), ("–",))[0] if runs[0]["frames"] == 100_000 else "–"
+        plain = runs[0]["frames"] == 100_000 and not tag  # the papers ran the algorithm itself, no variant
+        published = PUBLISHED_100K.get((env, loss), ("–",))[0] if plain else "–"
         rows.append(f"| {env} | {loss} | {tag or '–'} | {len(runs)} | {runs[0]['frames']} | "
                     f"{cell(runs).rsplit(' (', 1)[0]} | {best:.1f} | {cell(groups.get((env, loss, tag, 'sb3')))} | "
                     f"{published} | {wall:.0f} | {fps:.0f} |")
-    table = "\n".join(rows) + "\n"
+    lines = [
+        "Written by `python -m benchmarks.learning` (the commands of each group's runs are below the table). "
+        "Final and best deterministic evaluation return (mean ± std over seeds; Stable-Baselines3's with its "
+        "number of seeds); runs went two at a time on one thread each, on a 2-core machine, so wall times and "
+        "frames/s are not speed figures.",
+        "",
+        *rows,
+        "",
+        "Commands (each group's seeds in braces):",
+        "",
+    ]
+    for (env, loss, tag, impl), runs in sorted(groups.items()):
+        seeds = sorted(r["seed"] for r in runs)
+        command = re.sub(r" hydra\.run\.dir=\S+", "", runs[0].get("command", "–"))
+        command = re.sub(r"(seed[= ])\d+", lambda m: m.group(1) + "{" + ",".join(map(str, seeds)) + "}", command)
+        lines.append(f"- {env} {loss}{' ' + tag if tag else ''}{' (Stable-Baselines3)' if impl == 'sb3' else ''}: "
+                     f"`{command}`")
+    table = "\n".join(lines) + "\n"
     path.write_text(table)
     return table
 
