@@ -166,3 +166,22 @@ def test_the_weights_are_pushed_every_sync_every_updates(tmp_path, monkeypatch, 
     train(compose_config(tiny(["collector=async", "collector.num_workers=1", f"collector.sync_every={sync_every}",
                                "eval.episodes=0"], "td3")), tmp_path)
     assert len(calls) == pushes
+
+
+@pytest.mark.parametrize("kind", ["multi_sync", "async"])
+def test_init_random_frames_is_the_total_over_the_workers(kind):
+    """Two workers act randomly for init_random_frames=100 frames in all, not 100 each (the policy acts with
+    zeros, the random actions are not); multi_sync rounds up to its next whole batch of 20."""
+    from tensordict.nn import TensorDictModule
+    from torch import nn
+
+    net = nn.Linear(3, 1, bias=False)
+    nn.init.zeros_(net.weight)
+    policy = TensorDictModule(net, in_keys=["observation"], out_keys=["action"])
+    collector = make_collector(kind, lambda: make_env("Pendulum-v1", seed=0), policy, num_workers=2,
+                               frames_per_batch=20, total_frames=400, init_random_frames=100)
+    try:
+        random_frames = sum(int((batch["action"] != 0).any(-1).sum()) for batch in collector)
+    finally:
+        collector.shutdown()
+    assert 100 <= random_frames <= 120
