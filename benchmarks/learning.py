@@ -32,7 +32,6 @@ import os
 import re
 import subprocess
 import sys
-import threading
 import time
 from pathlib import Path
 
@@ -200,17 +199,16 @@ def main() -> None:
                  tag=args.tag, paper=args.paper, eval_every=args.eval_every, episodes=args.episodes)
             for seed in args.seeds for impl in args.impl for env in args.envs for loss in args.losses]
     store = args.out / "learning.json"
-    lock = threading.Lock()
     with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as pool:
         futures = [pool.submit(run_one, job, args.out, args.extra, threads) for job in jobs]
         for future in concurrent.futures.as_completed(futures):
             r = future.result()
-            with lock:  # read again: another invocation may have added runs since
-                results = {run_key(x): x for x in json.loads(store.read_text())} if store.exists() else {}
-                results[run_key(r)] = r
-                store.write_text(json.dumps(list(results.values()), indent=2))
-                write_table(list(results.values()), args.out / "learning.md")
-                plot(list(results.values()), args.out / "learning.png")
+            # read again: another invocation may have added runs since
+            results = {run_key(x): x for x in json.loads(store.read_text())} if store.exists() else {}
+            results[run_key(r)] = r
+            store.write_text(json.dumps(list(results.values()), indent=2))
+            write_table(list(results.values()), args.out / "learning.md")
+            plot(list(results.values()), args.out / "learning.png")
             print(f"{r['impl']:<10} {r['env']:<22} {r['loss']:<5} {r['tag']} seed {r['seed']}  "
                   f"final {r['eval_return_mean']:8.1f}  best {r['best_eval_return']:8.1f}  {r['wall_time_s']:.0f} s",
                   flush=True)

@@ -55,6 +55,9 @@ def _consistency(cfg: DictConfig) -> str | None:
     c, o = cfg.collector, cfg.optim
     fpb = c.frames_per_batch
     workers = c.num_workers if c.name == "multi_sync" else 1  # the collectors that each step num_envs copies
+    splits = " x ".join([*([f"collector.num_envs={c.num_envs}"] if c.num_envs > 1 else []),
+                         *([f"collector.num_workers={c.num_workers}"] if workers > 1 else [])])
+    splits += " environment copies" if c.num_envs > 1 else ""
     composed = OmegaConf.get_type(cfg.loss)
     if dataclasses.is_dataclass(composed) and composed is not GROUP_SCHEMAS["loss"].get(cfg.loss.name):
         return (
@@ -97,15 +100,9 @@ def _consistency(cfg: DictConfig) -> str | None:
             f"(checkpoints are written between batches); expected at least {fpb}, or 0 to turn them off",
         ),
         (
-            c.name == "multi_sync" and fpb % c.num_workers != 0,
-            f"collector.frames_per_batch={fpb} does not split over collector.num_workers={c.num_workers}; "
-            f"expected a multiple of {c.num_workers}",
-        ),
-        (
             fpb % (c.num_envs * workers) != 0,
-            f"collector.frames_per_batch={fpb} does not split over collector.num_envs={c.num_envs}"
-            + (f" x collector.num_workers={c.num_workers}" if workers > 1 else "")
-            + f" environment copies; expected a multiple of {c.num_envs * workers}",
+            f"collector.frames_per_batch={fpb} does not split over {splits}; expected a multiple of "
+            f"{c.num_envs * workers}",
         ),
     ]
     n_step = cfg.loss.get("n_step", 1)
