@@ -19,6 +19,13 @@ implementation. Not a test: it takes minutes to hours. Run from the repository r
     python -m benchmarks.learning --paper --impl sb3 --losses td3 --envs Hopper-v5 --frames 100000
     python -m benchmarks.learning --paper --losses td3 --envs Hopper-v5 --frames 100000 \
         --tag n_step=3 -- loss.n_step=3
+    python -m benchmarks.learning --paper --losses sd3 --envs HalfCheetah-v5 --frames 100000 \
+        --checkpoint-every 5000      # run again, after a stop, to go on from the last checkpoint
+
+Runs longer than one sitting (SD3 at K=50 takes hours on one core) use ``--checkpoint-every``:
+the run writes a checkpoint every so many frames, and the same command, given again, resumes a
+run whose directory holds one (``resume=true``) instead of starting it over; a run already at
+its budget is read, not run again.
 """
 
 from __future__ import annotations
@@ -55,20 +62,34 @@ def read_curve(run_dir: Path) -> list[tuple[int, float]]:
         return [(int(float(r[0])), float(r[1])) for r in csv.reader(f)]
 
 
+def _finished(run_dir: Path, frames: int) -> bool:
+    """Whether ``run_dir`` holds a run that reached ``frames`` (its summary says so)."""
+    summary = run_dir / "summary.json"
+    return summary.exists() and json.loads(summary.read_text()).get("frames", 0) >= frames
+
+
 def run_one(job: dict, out: Path, extra: list[str], threads: int | None) -> dict:
-    """One training run in its own process; its summary with the curve, command and process time."""
+    """One training run in its own process; its summary with the curve, command and process time.
+
+    With ``job["checkpoint_every"]`` the run checkpoints every so many frames and resumes from its
+    directory's latest checkpoint if it has one (a run already at its budget is only read).
+    """
     impl, loss, env, frames, seed, tag = (job[k] for k in ("impl", "loss", "env", "frames", "seed", "tag"))
     name = f"{env}_{loss}{'_' + tag.replace('=', '') if tag else ''}_seed{seed}"
     run_dir = out / "runs" / (name if impl == "cc_torchrl" else f"{impl}_{name}")
     eval_every = job["eval_every"] or max(frames // 8, 1)
+    every = job.get("checkpoint_every", 0)
+    checkpoints = [f"checkpoint.every={every}"] if every else ["checkpoint.every=0", "checkpoint.final=false"]
     if impl == "cc_torchrl":
         preset = [f"experiment={loss}_paper"] if job["paper"] else [f"loss={loss}"]
         cmd = [
             sys.executable, "-m", "cc_torchrl.train", *preset, f"env.name={env}",
             f"collector.total_frames={frames}", f"seed={seed}", f"eval.every={eval_every}",
-            f"eval.episodes={job['episodes']}", "checkpoint.every=0", "checkpoint.final=false", f"hydra.run.dir={run_dir}", *extra,
+            f"eval.episodes={job['episodes']}", *checkpoints, f"hydra.run.dir={run_dir}", *extra,
         ]
         shown = "cc-train " + " ".join(a for a in cmd[3:] if not a.startswith("hydra.run.dir="))
+        if every and any((run_dir / "checkpoints").glob("*")):  # a run stopped part-way: go on from its checkpoint
+            cmd.append("resume=true")
     else:
         cmd = [
             sys.executable, "-m", "benchmarks.sb3_baseline", f"--algo={loss}", f"--env={env}",
@@ -80,8 +101,10 @@ def run_one(job: dict, out: Path, extra: list[str], threads: int | None) -> dict
     if threads:
         env_vars.update(OMP_NUM_THREADS=str(threads), MKL_NUM_THREADS=str(threads))
     start = time.perf_counter()
-    result = subprocess.run(cmd, env=env_vars, capture_output=True, text=True)
-    if result.returncode != 0:
+    if impl == "cc_torchrl" and every and _finished(run_dir, frames):
+        cmd = None  # already at its budget: read, not run again
+    result = subprocess.run(cmd, env=env_vars, capture_output=True, text=True) if cmd else None
+    if result is not None and result.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{result.stderr[-4000:]}")
     summary = json.loads((run_dir / "summary.json").read_text())
     summary.update(curve=read_curve(run_dir), process_s=round(time.perf_counter() - start, 1), command=shown,
@@ -190,13 +213,16 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=None, help="frames between evaluations (default budget/8)")
     parser.add_argument("--episodes", type=int, default=5, help="episodes per evaluation")
     parser.add_argument("--jobs", type=int, default=1, help="runs in parallel (each then gets one thread)")
+    parser.add_argument("--checkpoint-every", type=int, default=0,
+                        help="frames between checkpoints; the same command resumes a stopped run (0: none)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     parser.add_argument("extra", nargs="*", help="further cc-train overrides, after --")
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
     threads = 1 if args.jobs > 1 else None
     jobs = [dict(impl=impl, loss=loss, env=env, frames=args.frames or DEFAULT_BUDGETS.get(env, 10_000), seed=seed,
-                 tag=args.tag, paper=args.paper, eval_every=args.eval_every, episodes=args.episodes)
+                 tag=args.tag, paper=args.paper, eval_every=args.eval_every, episodes=args.episodes,
+                 checkpoint_every=args.checkpoint_every)
             for seed in args.seeds for impl in args.impl for env in args.envs for loss in args.losses]
     store = args.out / "learning.json"
     with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as pool:
