@@ -1,10 +1,13 @@
-"""Environment factory: a gymnasium task through TorchRL's ``GymEnv`` and transforms.
+"""Environment factory: a gymnasium task through TorchRL's ``GymWrapper`` and transforms.
 
 ``num_envs > 1`` copies of the task step as one batch, by one of four engines
 (:data:`VECTORIZATION`): gymnasium's ``SyncVectorEnv`` or ``AsyncVectorEnv`` behind one TorchRL
 :class:`~torchrl.envs.GymWrapper` (auto-reset off, so TorchRL resets the finished copies), or
 TorchRL's own :class:`~torchrl.envs.SerialEnv` and :class:`~torchrl.envs.ParallelEnv` of
-single ``GymEnv`` copies.
+single-copy wrappers. MuJoCo's float64 observations are cast to float32 by gymnasium's
+``TransformObservation`` on the numpy array, before TorchRL sees them: the cast TorchRL's
+``DoubleToFloat`` would make on every step, at a fraction of its cost
+(``benchmarks/env_step.py``); ``DoubleToFloat`` stays only for what the cast leaves.
 """
 
 from __future__ import annotations
@@ -19,7 +22,6 @@ import numpy as np
 import torch
 from torchrl.envs import (
     DoubleToFloat,
-    GymEnv,
     GymWrapper,
     InitTracker,
     ObservationNorm,
@@ -159,7 +161,7 @@ def check_env(name: str) -> None:
         env.close()
 
 
-def _check_action_space(name: str, env: GymEnv) -> None:
+def _check_action_space(name: str, env: GymWrapper) -> None:
     base = getattr(env, "_env", None)
     if base is not None:
         _check_spaces(name, base.action_space, base.observation_space)
@@ -171,16 +173,36 @@ def _check_action_space(name: str, env: GymEnv) -> None:
 
 
 def _one_copy(name: str) -> gym.Env:
-    """One copy of a vector env's task, built where it runs (an ``AsyncVectorEnv`` worker): as
-    ``GymEnv`` builds its own, without gymnasium's checker, and with MuJoCo's messages quieted."""
-    return gym.make(env_spec(name), disable_env_checker=True)
+    """One copy of the task, built where it runs (an ``AsyncVectorEnv`` or ``ParallelEnv`` worker):
+    as ``GymEnv`` builds its own, without gymnasium's checker and with MuJoCo's messages quieted,
+    its float64 observations (MuJoCo's) cast to float32 by gymnasium's ``TransformObservation``."""
+    env = gym.make(env_spec(name), disable_env_checker=True)
+    space = env.observation_space
+    if isinstance(space, gym.spaces.Box) and space.dtype == np.float64:
+        # the cast TorchRL's DoubleToFloat makes, done on the numpy array before TorchRL sees it
+        # (the bounds cast here, so that gymnasium does not warn of the precision they lose)
+        space32 = gym.spaces.Box(space.low.astype(np.float32), space.high.astype(np.float32), space.shape, np.float32)
+        env = gym.wrappers.TransformObservation(env, functools.partial(np.asarray, dtype=np.float32), space32)
+    return env
+
+
+def _wrapped_copy(name: str, device: str | torch.device | None) -> GymWrapper:
+    """One copy behind TorchRL's ``GymWrapper`` (a single env, or a ``SerialEnv``/``ParallelEnv`` copy)."""
+    return GymWrapper(_one_copy(name), device=device)
+
+
+def _has_float64(env) -> bool:
+    """Whether any of ``env``'s observation, action, reward or done entries is still float64."""
+    specs = (env.full_observation_spec, env.full_action_spec, env.full_reward_spec, env.full_done_spec)
+    return any(leaf.dtype == torch.float64 for spec in specs for leaf in spec.values(True, True))
 
 
 def make_env(
     name: str,
     *,
     seed: int,
-    device: str | torch.device = "cpu",
+    device: str | torch.device | None = None,
+    track_episode_starts: bool = True,
     normalize_observations: bool = False,
     normalization_frames: int = 1000,
     reward_scale: float = 1.0,
@@ -189,7 +211,7 @@ def make_env(
     num_envs: int = 1,
     vectorization: str = "sync",
 ) -> TransformedEnv:
-    """A seeded ``GymEnv`` with float observations, an init tracker and optional transforms.
+    """A seeded TorchRL env of the task with float32 observations and optional transforms.
 
     Args:
         name: a gymnasium id with a bounded continuous action space; ``module:id`` imports
@@ -198,7 +220,12 @@ def make_env(
     Keyword Args:
         seed: environment seed (copy ``i`` of a gymnasium vector env is seeded ``seed + i``;
             TorchRL's serial and parallel envs derive each copy's seed from the one before).
-        device: device of the environment's tensors.
+        device: device of the environment's tensors; ``None`` (the default) leaves them where
+            gymnasium's arrays become tensors, on the CPU, without TorchRL moving each step's
+            entries to a device (a collector moves the batch where its ``device`` says).
+        track_episode_starts: add an :class:`~torchrl.envs.InitTracker`, whose ``is_init``
+            flag marks each episode's first step (what Ornstein-Uhlenbeck noise resets on;
+            ``cc-train`` adds it only where its acting policy reads ``is_init``).
         normalize_observations: add an :class:`~torchrl.envs.ObservationNorm` whose statistics
             are estimated from ``normalization_frames`` random steps (or taken from
             ``observation_stats``).
@@ -222,13 +249,13 @@ def make_env(
         >>> make_env("Pendulum-v1", seed=0, num_envs=4).rollout(3)["next", "reward"].shape
         torch.Size([4, 3, 1])
     """
-    env_spec(name)  # an unknown id fails here, with a hint, before GymEnv's own error
+    env_spec(name)  # an unknown id fails here, with a hint, before gymnasium's own error
     if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
         raise ValueError(f"num_envs={num_envs!r} is not supported; expected an integer >= 1.")
     if vectorization not in VECTORIZATION:
         raise ValueError(f"vectorization={vectorization!r} is not supported; expected one of {list(VECTORIZATION)}.")
     if num_envs == 1:
-        base = GymEnv(name, device=device)
+        base = _wrapped_copy(name, device)
         _check_action_space(name, base)
     elif vectorization in ("sync", "async"):
         # auto-reset off: TorchRL resets the finished copies itself (gymnasium's reset_mask)
@@ -238,9 +265,12 @@ def make_env(
         base = GymWrapper(vector, device=device)
     else:
         batched = SerialEnv if vectorization == "serial" else ParallelEnv
-        base = batched(num_envs, functools.partial(GymEnv, name, device=device))
-    env = TransformedEnv(base, DoubleToFloat())
-    env.append_transform(InitTracker())
+        base = batched(num_envs, functools.partial(_wrapped_copy, name, device))
+    env = TransformedEnv(base)
+    if track_episode_starts:
+        env.append_transform(InitTracker())
+    if _has_float64(base):  # what the observation cast left (a custom task's float64 actions or rewards)
+        env.append_transform(DoubleToFloat())
     if max_episode_steps is not None:
         env.append_transform(StepCounter(max_steps=max_episode_steps))
     if reward_scale != 1.0:

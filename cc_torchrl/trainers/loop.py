@@ -39,6 +39,7 @@ from pathlib import Path
 
 import torch
 from omegaconf import DictConfig, OmegaConf
+from torchrl.envs import InitTracker
 
 from cc_torchrl.algorithms import spec_named
 from cc_torchrl.configs.devices import resolve_device
@@ -61,7 +62,7 @@ from cc_torchrl.trainers.run_state import RunState
 from cc_torchrl.trainers.signals import StopSignals, TrainingInterrupted, workers_ignore_stop_signals
 from cc_torchrl.trainers.update import NonFiniteError, UpdateStep
 
-__all__ = ["ConfigError", "TrainingInterrupted", "Run", "train", "resolve_device", "total_frames_of"]
+__all__ = ["ConfigError", "TrainingInterrupted", "Run", "train", "resolve_device", "total_frames_of", "reads_episode_starts"]
 
 log = logging.getLogger("cc_torchrl")
 
@@ -99,11 +100,14 @@ class Run:
         total: the frame budget.
         resumed_from: the checkpoint this process continues, or ``None``.
         device: where the collector puts its batches.
+        episode_starts: whether the collector's environments track episode starts (``is_init``),
+            which the policy reads (see :func:`reads_episode_starts`).
     """
 
     def __init__(self, cfg, run_dir: Path, state: RunState, *, env, eval_env, policy, buffer, total: int,
-                 resumed_from: Path | None, device) -> None:
+                 resumed_from: Path | None, device, episode_starts: bool = False) -> None:
         self.cfg, self.run_dir, self.state, self.device = cfg, run_dir, state, device
+        self.episode_starts = episode_starts
         self.env, self.eval_env, self.policy, self.buffer, self.total = env, eval_env, policy, buffer, total
         # store what the loss reads (and the flags), not the policy's intermediate outputs
         self.stored_keys = {*state.loss.in_keys, ("next", "done"), ("next", "truncated")}
@@ -343,12 +347,15 @@ class Run:
             init_random_frames=max(cfg.collector.init_random_frames - frames, 0),
             device=self.device,
             postproc=NStepTransitions(gamma=cfg.loss.gamma, n_steps=self.n_step) if self.n_step > 1 else None,
+            # the environments carry what the policy reads (an InitTracker only for OU: reads_episode_starts);
+            # TorchRL 0.15 would otherwise warn of a missing InitTracker for every policy (0.16 adds one)
+            auto_register_policy_transforms=False,
         )
         # the collector's environment: collector.num_envs copies of the task, stepped as one batch
         make_copies = functools.partial(make_env, cfg.env.name, seed=cfg.seed,
                                         observation_stats=self.state.observation_stats,
                                         num_envs=cfg.collector.num_envs, vectorization=cfg.collector.vectorization,
-                                        **_env_kwargs(cfg))
+                                        **_env_kwargs(cfg, track_episode_starts=self.episode_starts))
         try:
             if self.multi:
                 shutil.rmtree(self.worker_errors, ignore_errors=True)
@@ -378,13 +385,21 @@ class Run:
         return self.state.curve[-1][1] if self.state.curve else None
 
 
-def _env_kwargs(cfg: DictConfig) -> dict:
+def _env_kwargs(cfg: DictConfig, track_episode_starts: bool = False) -> dict:
     return dict(
+        track_episode_starts=track_episode_starts,
         normalize_observations=cfg.env.normalize_observations,
         normalization_frames=cfg.env.normalization_frames,
         reward_scale=cfg.env.reward_scale,
         max_episode_steps=cfg.env.max_episode_steps,
     )
+
+
+def reads_episode_starts(policy) -> bool:
+    """Whether a module of ``policy`` resets on TorchRL's episode-start flag (it has an ``is_init_key``,
+    as TorchRL's and this package's Ornstein-Uhlenbeck modules do): the environments then carry an
+    ``InitTracker``; the other policies' are spared its cost on every step (``benchmarks/env_step.py``)."""
+    return any(getattr(module, "is_init_key", None) is not None for module in policy.modules())
 
 
 def train(cfg: DictConfig, run_dir: str | Path) -> dict:
@@ -430,6 +445,9 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     spec = spec_named(cfg.loss.name)
     loss = build_loss(cfg.loss, cfg.network, env, env_name=cfg.env.name).to(device)
     policy = build_policy(loss, cfg.loss, env, spec=spec)
+    episode_starts = reads_episode_starts(policy)
+    if episode_starts:  # the policy resets on the environment's episode-start flag (OU noise)
+        env.append_transform(InitTracker())
     update = UpdateStep(
         loss,
         build_optimizers(loss, cfg.optim, spec=spec),
@@ -466,5 +484,5 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
             trim_csv_logs(run_dir / "logs", state.frames)
         log.info("resuming from %s (%d frames)", resume_from, state.frames)
     run = Run(cfg, run_dir, state, env=env, eval_env=eval_env, policy=policy, buffer=buffer, total=total,
-              resumed_from=resume_from, device=device)
+              resumed_from=resume_from, device=device, episode_starts=episode_starts)
     return run.run()

@@ -15,8 +15,8 @@ Everything below is plain TorchRL except the names imported from ``cc_torchrl``.
 # %%
 # The environment and the networks
 # --------------------------------
-# :func:`~cc_torchrl.envs.make_env` is TorchRL's ``GymEnv`` with float observations and an
-# ``InitTracker``. The builders of :mod:`cc_torchrl.modules` return TorchRL modules that read
+# :func:`~cc_torchrl.envs.make_env` is the task behind TorchRL's ``GymWrapper``, with float32
+# observations and an ``InitTracker``. The builders of :mod:`cc_torchrl.modules` return TorchRL modules that read
 # ``"observation"`` and write ``"action"`` / ``"state_action_value"``; the deterministic actor
 # squashes its output into the action bounds, per dimension.
 
