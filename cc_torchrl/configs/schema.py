@@ -93,18 +93,21 @@ class TargetUpdaterConfig:
 
 @dataclass
 class CollectorConfig:
-    name: str = ranged("sync", OneOf(COLLECTOR_KINDS))  #: sync (Collector) | multi_sync | async
+    name: str = ranged("sync", OneOf(COLLECTOR_KINDS))  #: sync (Collector) | multi_sync | async | ray
     #: environment steps; null: env.default_frames
     total_frames: Optional[int] = ranged(None, Range(1, integer=True, optional=True))
     frames_per_batch: int = ranged(100, COUNT)  #: steps collected between two rounds of updates
     init_random_frames: int = ranged(1_000, Range(0, integer=True))  #: uniform random steps before learning
-    num_workers: int = ranged(2, COUNT)  #: environment processes (multi_sync, async)
+    num_workers: int = ranged(2, COUNT)  #: environment processes (multi_sync, async), Ray actors (ray)
     #: copies of the task each collector steps as one batch; optim.utd_ratio stays per collected frame
     num_envs: int = ranged(1, COUNT)
     #: how num_envs > 1 copies step: gymnasium's sync/async vector env, or TorchRL's serial/parallel env
     vectorization: str = ranged("sync", OneOf(VECTORIZATION))
-    #: updates between two pushes of the policy weights to the workers (multi_sync, async)
+    #: updates between two pushes of the policy weights to the workers (multi_sync, async, ray)
     sync_every: int = ranged(1, COUNT)
+    #: ray: the cluster to join (ray.init's address: auto, ray://<head>:10001); null: a local Ray instance
+    ray_address: Optional[str] = ranged(
+        None, Check(lambda v: v is None or (isinstance(v, str) and v.strip() != ""), "null or a Ray address"))
 
 
 @dataclass

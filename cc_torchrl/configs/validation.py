@@ -8,6 +8,7 @@ rules are its spec's (:attr:`~cc_torchrl.algorithms.spec.AlgorithmSpec.rules`).
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
@@ -64,7 +65,18 @@ def _consistency(cfg: DictConfig) -> str | None:
             f"loss.name={cfg.loss.name!r} does not match the composed loss group ({composed.__name__}); "
             f"expected the composed loss's own name (choose a loss with loss={cfg.loss.name}, not loss.name)"
         )
+    ray_address = c.get("ray_address")
     rules: list[tuple[bool, str]] = [
+        (
+            c.name == "ray" and importlib.util.find_spec("ray") is None,
+            "collector.name='ray' needs Ray, which is not installed; expected pip install \"cc_torchrl[ray]\" "
+            "(or collector=sync, multi_sync or async)",
+        ),
+        (
+            ray_address is not None and c.name != "ray",
+            f"collector.ray_address={ray_address!r} is read by collector=ray only, not collector={c.name}; "
+            "expected collector=ray, or collector.ray_address=null",
+        ),
         (
             fpb > total,
             f"collector.frames_per_batch={fpb} is larger than {total_key}={total}; expected at most {total}",

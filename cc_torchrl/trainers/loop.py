@@ -32,6 +32,7 @@ import contextlib
 import functools
 import logging
 import math
+import re
 import shutil
 import signal
 import time
@@ -52,7 +53,7 @@ from cc_torchrl.trainers.builders import build_loss, build_optimizers, build_pol
 from cc_torchrl.trainers.checkpoint import CheckpointDamaged, load_checkpoint, save_checkpoint
 from cc_torchrl.trainers.evaluation import evaluate, mean_std
 from cc_torchrl.trainers.faults import (EnvCrashError, NonFiniteDataError, OutputError, WorkerDiedError, WorkerEnvGuard,
-                                        WorkerWatch, env_call, find_non_finite, worker_env_error)
+                                        WorkerWatch, _kept, env_call, find_non_finite, worker_env_error)
 from cc_torchrl.trainers.health import HealthMonitor
 from cc_torchrl.trainers.outputs import (check_logger, make_logger, plot_curve, segment_summary, trim_csv_logs,
                                          write_json, writing)
@@ -119,6 +120,7 @@ class Run:
             self.logger = make_logger(cfg, run_dir)
         self.max_steps = cfg.env.max_episode_steps or env_spec(cfg.env.name).max_episode_steps or 1000
         self.multi = cfg.collector.name in MULTIPROCESS_COLLECTORS  # the environments run in worker processes
+        self.pushes = self.multi or cfg.collector.name == "ray"  # the workers hold their own copy of the weights
         self.worker_errors = run_dir / ".worker_errors"  # what a worker's environment raised (multi_sync, async)
         self.unsynced = 0  # updates since the workers last received the policy weights
         self.window: list = []
@@ -182,6 +184,8 @@ class Run:
         except WorkerWatch.WorkerDied:
             raise
         except Exception as err:  # noqa: BLE001 - the environment's own exceptions surface here
+            if self.pushes and not self.multi:
+                self._ray_failure(err)  # a Ray actor died or raised: one line, after a checkpoint
             call = env_call(err)
             if call is None and not self.multi:
                 raise
@@ -223,7 +227,7 @@ class Run:
         except NonFiniteError as err:
             err.frame, err.checkpoint = state.frames, self.last_ckpt["path"]
             raise
-        if self.multi and self.stop.signum is None and self.unsynced >= cfg.collector.sync_every:
+        if self.pushes and self.stop.signum is None and self.unsynced >= cfg.collector.sync_every:
             with self.watch.blocking():
                 self.collector.update_policy_weights_()
             self.unsynced = 0
@@ -362,16 +366,44 @@ class Run:
                 with workers_ignore_stop_signals():
                     collector = make_collector(cfg.collector.name, WorkerEnvGuard(make_copies, self.worker_errors),
                                                self.policy, num_workers=cfg.collector.num_workers, **kwargs)
+            elif cfg.collector.name == "ray":  # Ray actors, here or on a cluster (the run directory may be far)
+                collector = make_collector("ray", make_copies, self.policy, num_workers=cfg.collector.num_workers,
+                                           ray_address=cfg.collector.get("ray_address"), **kwargs)
+                # the actors' ids, to name the one that dies (the collector forgets them when one does)
+                self.ray_actors = [actor._ray_actor_id.hex() for actor in collector.remote_collectors]
             else:
                 env = self.env if cfg.collector.num_envs == 1 else make_copies()
                 collector = make_collector("sync", make_copies, self.policy, env=env, **kwargs)
             collector.set_seed(cfg.seed + frames)
         except Exception as err:  # noqa: BLE001 - the environment's first reset runs here
+            if cfg.collector.name == "ray":
+                self._ray_failure(err)  # an actor that could not start: one line
             call = env_call(err)
             if call is None:
                 raise
             raise EnvCrashError(cfg.env.name, call, err, frames, self.last_ckpt["path"], False) from err
         return collector
+
+    def _ray_failure(self, err: Exception) -> None:
+        """Raise a Ray actor's death as :class:`RayActorDied` and its exception as an ``EnvCrashError``."""
+        from ray.exceptions import RayActorError, RayTaskError  # collector=ray: Ray is installed
+
+        if not isinstance(err, (RayActorError, RayTaskError)):
+            return
+        path, now = self.emergency_checkpoint()
+        raised = _env_error_in(str(err))  # Ray may end the actor when the environment raises in it
+        if raised is not None:
+            raise EnvCrashError(self.cfg.env.name, f"{raised[0]} in a Ray collector actor", raised[1],
+                                self.state.frames, path, now) from None
+        if isinstance(err, RayActorError):
+            actors = getattr(self, "ray_actors", [])
+            worker = actors.index(err.actor_id) + 1 if err.actor_id in actors else None
+            pid = re.search(r"\bpid: (\d+)", str(err))
+            raise RayActorDied(worker, self.cfg.collector.num_workers, int(pid[1]) if pid else None, None,
+                               self.state.frames, path, now) from None
+        cause = err.cause if isinstance(getattr(err, "cause", None), BaseException) else err
+        raise EnvCrashError(self.cfg.env.name, env_call(cause) or "a Ray collector actor", cause, self.state.frames,
+                            path, now) from None
 
     def _close_collector(self, dead_workers: bool) -> None:
         if dead_workers or self.watch.dead is not None:
@@ -383,6 +415,31 @@ class Run:
 
     def _last_return(self) -> float | None:
         return self.state.curve[-1][1] if self.state.curve else None
+
+
+def _env_error_in(text: str) -> tuple[str, str] | None:
+    """``(call, "Type: message")`` of an environment's ``step`` or ``reset`` that raised, from the
+    traceback a Ray error carries as text (its frames are gone); ``None`` if none of its frames is one."""
+    first = text.split("During handling of the above exception")[0]
+    calls = re.findall(r'File "([^"]+)", line \d+, in (step|reset)\n', first)
+    if not calls:
+        return None
+    own = [call for path, call in calls if "site-packages" not in path]  # the user's environment, not a wrapper
+    lines = [line for line in first.splitlines() if re.match(r"[A-Za-z_][\w.]*(: |$)", line)]
+    return f"{(own or [calls[-1][1]])[-1]}()", (lines[-1] if lines else "an exception")
+
+
+class RayActorDied(WorkerDiedError):
+    """A collector=ray actor died (its process ended, or its node left the cluster); exit status 4."""
+
+    def __str__(self) -> str:
+        which = f"{self.worker} of {self.workers}" if self.worker is not None else f"of {self.workers}"
+        pid = f" (pid {self.pid})" if self.pid is not None else ""
+        return (
+            f"Ray collector actor {which}{pid} died after frame {self.frame} (the out-of-memory killer, a crash "
+            f"of its process or the loss of its node; Ray's session logs have its output); "
+            f"{_kept(self.checkpoint, self.emergency)}. Run again with resume=true to continue."
+        )
 
 
 def _env_kwargs(cfg: DictConfig, track_episode_starts: bool = False) -> dict:

@@ -1,0 +1,99 @@
+"""``collector=ray``: TorchRL's ``RayCollector`` on a local Ray instance the run starts (and stops).
+
+The Ray tests are skipped where Ray is not installed (``pip install ".[ray]"``); the config checks run
+everywhere.
+"""
+
+import importlib.util
+
+import pytest
+import torch
+from tensordict import TensorDict
+
+from cc_torchrl.configs import ConfigError, validate
+from cc_torchrl.data import make_collector
+from cc_torchrl.trainers.faults import EnvCrashError
+from tests.conftest import compose_config, tiny
+
+
+def test_collector_ray_without_ray_says_which_extra_to_install(monkeypatch):
+    import cc_torchrl.configs.validation as validation
+
+    real = importlib.util.find_spec
+    monkeypatch.setattr(validation.importlib.util, "find_spec", lambda name, *a: None if name == "ray" else real(name, *a))
+    with pytest.raises(ConfigError) as caught:
+        validate(compose_config(tiny(["collector=ray"])))
+    assert str(caught.value) == ("collector.name='ray' needs Ray, which is not installed; expected pip install "
+                                 "\"cc_torchrl[ray]\" (or collector=sync, multi_sync or async).")
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["collector.ray_address=auto"], "collector.ray_address='auto' is read by collector=ray only, not "
+                                     "collector=sync; expected collector=ray, or collector.ray_address=null"),
+    (["collector=ray", "collector.ray_address=' '"], "collector.ray_address=' ' is not supported; expected null "
+                                                     "or a Ray address"),
+])
+def test_ray_address_is_checked(overrides, message):
+    with pytest.raises(ConfigError, match="collector.ray_address") as caught:
+        validate(compose_config(tiny(overrides)))
+    assert message in str(caught.value)
+
+
+@pytest.fixture
+def ray():
+    ray = pytest.importorskip("ray")
+    assert not ray.is_initialized(), "a Ray instance of another test is still running"
+    yield ray
+    if ray.is_initialized():  # the run should have stopped the instance it started
+        ray.shutdown()
+        pytest.fail("the run left its Ray instance running")
+
+
+def test_ray_collector_trains_and_its_actors_get_the_pushed_weights(ray, tmp_path, monkeypatch):
+    """A tiny run with one Ray actor: it reaches its budget, the first push of the learner's weights is
+    what the actor holds before its next batch, and the run stops the Ray instance it started."""
+    import cc_torchrl.trainers.loop as loop
+
+    seen = {}
+
+    def watched(*args, **kwargs):
+        collector = make_collector(*args, **kwargs)
+        seen["initial"] = TensorDict.from_module(collector.policy).data.clone()
+        push = collector.update_policy_weights_
+
+        def push_and_check(*a, **k):
+            pushed = TensorDict.from_module(collector.policy).data.clone()
+            push(*a, **k)
+            if "pushed" not in seen:  # the actor runs the push before this call (Ray keeps a caller's order)
+                actor = collector.remote_collectors[0]
+                seen["pushed"] = pushed
+                seen["remote"] = ray.get(actor.__ray_call__.remote(
+                    lambda self: TensorDict.from_module(self._policy_w_state_dict).data.clone()))
+            seen["pushes"] = seen.get("pushes", 0) + 1
+
+        collector.update_policy_weights_ = push_and_check
+        return collector
+
+    monkeypatch.setattr(loop, "make_collector", watched)
+    summary = loop.train(compose_config(tiny(["collector=ray", "collector.num_workers=1", "collector.sync_every=20",
+                                              "eval.episodes=0"], "td3")), tmp_path)
+    assert summary["frames"] == 300
+    assert seen["pushes"] == 4  # 50 updates after each of the 4 batches past init_random_frames=100
+    assert not (seen["pushed"] == seen["initial"]).all(), "the learner's weights should have changed"
+    torch.testing.assert_close(seen["remote"].to_dict(), seen["pushed"].to_dict())
+    assert not ray.is_initialized()
+
+
+def test_an_environment_that_raises_in_a_ray_actor_is_named_in_one_line(ray, tmp_path):
+    import tests.reliability.envs as envs
+    from cc_torchrl.trainers.loop import train
+
+    overrides = ["collector=ray", "collector.num_workers=1", f"env.name=tests.reliability.envs:{envs.STEP_RAISES}",
+                 "eval.episodes=0"]
+    with pytest.raises(EnvCrashError) as caught:
+        train(compose_config(tiny(overrides, "td3")), tmp_path)
+    message = str(caught.value)
+    assert "raised in step() in a Ray collector actor after frame" in message, message
+    assert "(RuntimeError: simulator lost at step 230)" in message, message
+    assert "\n" not in message
+    assert not ray.is_initialized()
