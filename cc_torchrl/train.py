@@ -222,7 +222,11 @@ class SweepReport(Callback):
         code = 0 if failure is None else failure.code if isinstance(failure, JobFailed) else 1
         error = None if failure is None else (failure.message if isinstance(failure, JobFailed)
                                               else f"{type(failure).__name__}: {_one_line(failure)}")
-        jobs = Path(str(hc.sweep.dir)) / ".jobs"
+        # the sweep directory as the launcher placed this job in it: hc.sweep.dir would be resolved again
+        # now, and the default's ${now:...} would then name a later second's directory
+        out = Path(str(hc.runtime.output_dir))
+        depth = len(Path(str(hc.sweep.subdir)).parts)
+        jobs = (out.parents[depth - 1] if depth else out) / ".jobs"
         jobs.mkdir(parents=True, exist_ok=True)
         record = {"num": int(hc.job.num), "overrides": list(job_return.overrides or []),
                   "dir": str(hc.runtime.output_dir), "code": code, "error": error}

@@ -163,6 +163,17 @@ def test_a_failing_job_does_not_stop_the_sweep(tmp_path, launcher):
     ]
 
 
+def test_a_failing_job_is_reported_in_the_default_timestamped_sweep_dir(tmp_path):
+    """``multirun/${now:...}``: the jobs end seconds after the sweep starts, and their records must still be
+    found where the sweep began (the directory is not resolved again at each job's end)."""
+    result = cc_train("-m", "loss=td3", "optim.lr=1e-3,-1", *SWEEP, cwd=tmp_path, check=False)
+    assert result.returncode == 2, result.stderr[-3000:]
+    lines = [line for line in result.stderr.splitlines() if line.startswith("cc-train: ")]
+    assert lines[-1] == "cc-train: error: 1 of 2 sweep jobs failed (job 1); exit 2, the first failed job's."
+    (sweep,) = (tmp_path / "multirun").glob("*/*")
+    assert sorted(p.name for p in (sweep / ".jobs").iterdir()) == ["0.json", "1.json"]
+
+
 @pytest.mark.parametrize("experiment", ["td3_paper", "sac_paper", "sd3_paper"])
 def test_presets_fit_their_warm_up_to_the_budget(experiment):
     from cc_torchrl.configs import validate
