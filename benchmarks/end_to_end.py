@@ -11,7 +11,9 @@ figure is the median over rounds. The settings:
 * ``four_async`` ``collector.num_envs=4 collector.vectorization=async`` (gymnasium's
   ``AsyncVectorEnv``: one process per copy) against the same SB3 run;
 * ``serial``/``parallel`` ``collector.num_envs=4`` through TorchRL's ``SerialEnv``/``ParallelEnv``;
-* ``async``      ``collector=async``: one worker collects while this process learns (SB3: one env).
+* ``async``      ``collector=async``: one worker collects while this process learns (SB3: one env);
+* ``ray``        ``collector=ray``: the same with one Ray actor, on a local Ray instance the run
+  starts (its start-up counts in the whole-process rate; needs the ``ray`` extra).
 
 Besides the whole-process rate (start-up and the warm-up's random frames included), each cc-train
 run's *learning-phase* rate is read from its own log (``train/fps`` rows after the warm-up), and
@@ -75,6 +77,7 @@ SETTINGS = {
     "serial": (["collector.num_envs=4", "collector.vectorization=serial"], 4),
     "parallel": (["collector.num_envs=4", "collector.vectorization=parallel"], 4),
     "async": (["collector=async", "collector.num_workers=1"], 1),
+    "ray": (["collector=ray", "collector.num_workers=1"], 1),
 }
 #: the frames/s ratio to SB3 each setting should reach
 TARGETS = {"one": 1.3, "four": 1.5, "four_async": 1.5}
@@ -173,7 +176,8 @@ def markdown(rows: list[dict], rounds: int) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algos", nargs="+", default=["td3", "sac"])
-    parser.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=["one", "four", "four_async", "async"])
+    parser.add_argument("--settings", nargs="+", choices=list(SETTINGS),
+                        default=["one", "four", "four_async", "async", "ray"])
     parser.add_argument("--frames", type=int, default=4000)
     parser.add_argument("--warmup", type=int, default=1000)
     parser.add_argument("--rounds", type=int, default=2)

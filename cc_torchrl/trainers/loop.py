@@ -63,7 +63,8 @@ from cc_torchrl.trainers.run_state import RunState
 from cc_torchrl.trainers.signals import StopSignals, TrainingInterrupted, workers_ignore_stop_signals
 from cc_torchrl.trainers.update import NonFiniteError, UpdateStep
 
-__all__ = ["ConfigError", "TrainingInterrupted", "Run", "train", "resolve_device", "total_frames_of", "reads_episode_starts"]
+__all__ = ["ConfigError", "TrainingInterrupted", "Run", "train", "resolve_device", "total_frames_of",
+           "reads_episode_starts"]
 
 log = logging.getLogger("cc_torchrl")
 
