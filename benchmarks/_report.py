@@ -22,3 +22,25 @@ def write_results(json_path: str | None, data, markdown_path: str | None = None,
     if markdown_path:
         with open(markdown_path, "w") as f:
             f.write(markdown())
+
+
+def add_common_arguments(parser, markdown_help: str = "also write the table here") -> None:
+    """The options every timing script takes: ``--threads``, ``--json`` and ``--markdown``."""
+    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
+    parser.add_argument("--json", default=None)
+    parser.add_argument("--markdown", default=None, help=markdown_help)
+
+
+def start(args) -> int:
+    """Quiet the warnings, set ``--threads``, print what runs; the number of threads torch uses."""
+    import platform
+    import warnings
+
+    import torch
+
+    warnings.filterwarnings("ignore")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    threads = torch.get_num_threads()
+    print(f"torch {torch.__version__}, {threads} threads, {platform.processor() or platform.machine()}")
+    return threads

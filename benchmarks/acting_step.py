@@ -35,10 +35,8 @@ Run from the repository root, on an otherwise idle machine::
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
 import time
-import warnings
 from collections.abc import Callable
 from types import SimpleNamespace
 
@@ -52,7 +50,7 @@ from torchrl.modules import AdditiveGaussianModule, OrnsteinUhlenbeckProcessModu
 from benchmarks import _report
 from cc_torchrl.algorithms import spec_named
 from cc_torchrl.modules import make_deterministic_actor, make_qvalue, make_tanh_normal_actor
-from cc_torchrl.objectives import DDPGLoss, SACLoss, SD3Loss, SD3Policy, TD3Loss
+from cc_torchrl.objectives import DDPGLoss, SACLoss, SD3Loss, TD3Loss
 
 # HalfCheetah-v5
 ENV_NAME, OBS_DIM, ACT_DIM = "HalfCheetah-v5", 17, 6
@@ -243,18 +241,12 @@ def main() -> None:
     parser.add_argument("--calls", type=int, default=2000, help="per contender per round")
     parser.add_argument("--batch", type=int, nargs="*", default=[],
                         help="the tensordict's batch shape (default: none, a single environment)")
-    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     parser.add_argument("--collector", action="store_true",
                         help=f"also time a real Collector on {ENV_NAME} with each policy (first size)")
     parser.add_argument("--collector-frames", type=int, default=1000, help="frames per timed batch")
-    parser.add_argument("--json", default=None)
-    parser.add_argument("--markdown", default=None, help="also write the tables here")
+    _report.add_common_arguments(parser, "also write the tables here")
     args = parser.parse_args()
-    warnings.filterwarnings("ignore")
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    threads = torch.get_num_threads()
-    print(f"torch {torch.__version__}, {threads} threads, {platform.processor() or platform.machine()}")
+    threads = _report.start(args)
     rows = time_policies(args.policies, args.sizes, args.rounds, args.calls, tuple(args.batch))
     collector_rows = []
     if args.collector:

@@ -33,14 +33,11 @@ Run from the repository root, on an otherwise idle machine::
 from __future__ import annotations
 
 import argparse
-import platform
 import statistics
 import time
-import warnings
 
 import gymnasium as gym
 import numpy as np
-import torch
 from torchrl.collectors import Collector
 from torchrl.envs import DoubleToFloat, GymEnv, InitTracker, TransformedEnv
 from torchrl.envs.utils import RandomPolicy
@@ -139,15 +136,9 @@ def main() -> None:
     parser.add_argument("--envs", nargs="+", default=list(ENVS))
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--frames", type=int, default=2000, help="frames per timed batch")
-    parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
-    parser.add_argument("--json", default=None)
-    parser.add_argument("--markdown", default=None, help="also write the table here")
+    _report.add_common_arguments(parser)
     args = parser.parse_args()
-    warnings.filterwarnings("ignore")
-    if args.threads:
-        torch.set_num_threads(args.threads)
-    threads = torch.get_num_threads()
-    print(f"torch {torch.__version__}, {threads} threads, {platform.processor() or platform.machine()}")
+    threads = _report.start(args)
     np.random.seed(0)
     rows = [time_env(name, args.rounds, args.frames) for name in args.envs]
     _report.write_results(args.json, {"threads": threads, "frames": args.frames, "rows": rows},
