@@ -3,6 +3,7 @@ a damaged checkpoint is skipped for the newest intact one; SIGTERM and SIGINT wr
 cleanly, between updates."""
 
 import hashlib
+import importlib.util
 import json
 import os
 import re
@@ -124,17 +125,22 @@ def test_sigkill_then_resume_loses_nothing_beyond_the_last_checkpoint(tmp_path):
         assert steps == sorted(set(steps)), f"{csv.name} repeats steps: {steps}"
 
 
+NEEDS_RAY = pytest.mark.skipif(importlib.util.find_spec("ray") is None, reason="collector=ray needs the ray extra")
 STOPS = [
     (signal.SIGTERM, 0, "sync", False),  # what a scheduler sends: the main process only
     (signal.SIGINT, 130, "sync", True),  # what Ctrl-C sends: the whole process group
     (signal.SIGINT, 130, "multi_sync", True),  # ... the environment workers included
     (signal.SIGINT, 130, "async", True),  # ... workers that collect while the learner updates
     (signal.SIGTERM, 0, "async", False),
+    # Ray actors (the run's own local Ray instance, which it stops)
+    pytest.param(signal.SIGINT, 130, "ray", True, marks=NEEDS_RAY),
+    pytest.param(signal.SIGTERM, 0, "ray", False, marks=NEEDS_RAY),
 ]
 
 
 @pytest.mark.parametrize("sig, status, collector, group", STOPS,
-                         ids=["SIGTERM", "SIGINT", "SIGINT-multi_sync", "SIGINT-async", "SIGTERM-async"])
+                         ids=["SIGTERM", "SIGINT", "SIGINT-multi_sync", "SIGINT-async", "SIGTERM-async", "SIGINT-ray",
+                              "SIGTERM-ray"])
 def test_sigterm_and_sigint_write_a_final_checkpoint_and_exit_cleanly(tmp_path, sig, status, collector, group):
     run = tmp_path / "run"
     args = [*tiny([f"collector={collector}", "collector.total_frames=3000", "checkpoint.every=200",

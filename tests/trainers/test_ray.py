@@ -97,3 +97,14 @@ def test_an_environment_that_raises_in_a_ray_actor_is_named_in_one_line(ray, tmp
     assert "(RuntimeError: simulator lost at step 230)" in message, message
     assert "\n" not in message
     assert not ray.is_initialized()
+
+
+def test_a_ray_run_resumes_from_its_checkpoint(ray, tmp_path):
+    """Stopped at 150 frames, continued with resume=true to 300: the run's frames and updates go on."""
+    from cc_torchrl.trainers.loop import train
+
+    first = train(compose_config(tiny(["collector=ray", "collector.total_frames=150", "eval.episodes=0"], "td3")),
+                  tmp_path)
+    assert first["frames"] == 150 and not ray.is_initialized()
+    summary = train(compose_config(tiny(["collector=ray", "resume=true", "eval.episodes=0"], "td3")), tmp_path)
+    assert summary["frames"] == 300 and summary["resumed_from_frames"] == 150
