@@ -75,7 +75,9 @@ def run_one(job: dict, out: Path, extra: list[str], threads: int | None) -> dict
     directory's latest checkpoint if it has one (a run already at its budget is only read).
     """
     impl, loss, env, frames, seed, tag = (job[k] for k in ("impl", "loss", "env", "frames", "seed", "tag"))
-    name = f"{env}_{loss}{'_' + tag.replace('=', '') if tag else ''}_seed{seed}"
+    # the tag in a directory name Hydra reads as one string (n_step=3 -> n_step3; a comma would make a list)
+    slug = re.sub(r"[^\w.-]+", "_", tag.replace("=", ""))
+    name = f"{env}_{loss}{'_' + slug if tag else ''}_seed{seed}"
     run_dir = out / "runs" / (name if impl == "cc_torchrl" else f"{impl}_{name}")
     eval_every = job["eval_every"] or max(frames // 8, 1)
     every = job.get("checkpoint_every", 0)
