@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import threading
 from pathlib import Path
@@ -19,8 +20,8 @@ import gymnasium as gym
 import torch
 from tensordict import TensorDictBase
 
-__all__ = ["NonFiniteDataError", "EnvCrashError", "WorkerDiedError", "OutputError", "find_non_finite", "env_call",
-           "WorkerEnvGuard", "worker_env_error"]
+__all__ = ["NonFiniteDataError", "EnvCrashError", "WorkerDiedError", "RayActorDied", "OutputError", "find_non_finite",
+           "env_call", "env_error_in", "WorkerEnvGuard", "worker_env_error"]
 
 
 def one_line(text) -> str:
@@ -86,6 +87,39 @@ class WorkerDiedError(RuntimeError):
         return (
             f"collector worker {self.worker} of {self.workers} (pid {self.pid}) {how} after frame {self.frame} "
             f"(the out-of-memory killer, or an environment that crashed its process); "
+            f"{_kept(self.checkpoint, self.emergency)}. Run again with resume=true to continue."
+        )
+
+
+def env_error_in(text: str) -> tuple[str, str] | None:
+    """``(call, "Type: message")`` of an environment's ``step`` or ``reset`` that raised, from the
+    traceback a Ray error carries as text (its frames are gone); ``None`` if none of its frames is one.
+
+    Examples:
+        >>> env_error_in('Traceback (most recent call last):\\n  File "/home/me/envs.py", line 9, in step\\n'
+        ...              '    raise RuntimeError("boom")\\nRuntimeError: boom\\n')
+        ('step()', 'RuntimeError: boom')
+        >>> env_error_in("ray.exceptions.RayActorError: The actor died unexpectedly") is None
+        True
+    """
+    first = text.split("During handling of the above exception")[0]
+    calls = re.findall(r'File "([^"]+)", line \d+, in (step|reset)\n', first)
+    if not calls:
+        return None
+    own = [call for path, call in calls if "site-packages" not in path]  # the user's environment, not a wrapper
+    lines = [line for line in first.splitlines() if re.match(r"[A-Za-z_][\w.]*(: |$)", line)]
+    return f"{(own or [calls[-1][1]])[-1]}()", (lines[-1] if lines else "an exception")
+
+
+class RayActorDied(WorkerDiedError):
+    """A collector=ray actor died (its process ended, or its node left the cluster); exit status 4."""
+
+    def __str__(self) -> str:
+        which = f"{self.worker} of {self.workers}" if self.worker is not None else f"of {self.workers}"
+        pid = f" (pid {self.pid})" if self.pid is not None else ""
+        return (
+            f"Ray collector actor {which}{pid} died after frame {self.frame} (the out-of-memory killer, a crash "
+            f"of its process or the loss of its node; Ray's session logs have its output); "
             f"{_kept(self.checkpoint, self.emergency)}. Run again with resume=true to continue."
         )
 

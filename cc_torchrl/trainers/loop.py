@@ -53,7 +53,8 @@ from cc_torchrl.trainers.builders import build_loss, build_optimizers, build_pol
 from cc_torchrl.trainers.checkpoint import CheckpointDamaged, load_checkpoint, save_checkpoint
 from cc_torchrl.trainers.evaluation import evaluate, mean_std
 from cc_torchrl.trainers.faults import (EnvCrashError, NonFiniteDataError, OutputError, WorkerDiedError, WorkerEnvGuard,
-                                        WorkerWatch, _kept, env_call, find_non_finite, worker_env_error)
+                                        RayActorDied, WorkerWatch, env_call, env_error_in, find_non_finite,
+                                        worker_env_error)
 from cc_torchrl.trainers.health import HealthMonitor
 from cc_torchrl.trainers.outputs import (check_logger, make_logger, plot_curve, segment_summary, trim_csv_logs,
                                          write_json, writing)
@@ -392,7 +393,7 @@ class Run:
         if not isinstance(err, (RayActorError, RayTaskError)):
             return
         path, now = self.emergency_checkpoint()
-        raised = _env_error_in(str(err))  # Ray may end the actor when the environment raises in it
+        raised = env_error_in(str(err))  # Ray may end the actor when the environment raises in it
         if raised is not None:
             raise EnvCrashError(self.cfg.env.name, f"{raised[0]} in a Ray collector actor", raised[1],
                                 self.state.frames, path, now) from None
@@ -416,31 +417,6 @@ class Run:
 
     def _last_return(self) -> float | None:
         return self.state.curve[-1][1] if self.state.curve else None
-
-
-def _env_error_in(text: str) -> tuple[str, str] | None:
-    """``(call, "Type: message")`` of an environment's ``step`` or ``reset`` that raised, from the
-    traceback a Ray error carries as text (its frames are gone); ``None`` if none of its frames is one."""
-    first = text.split("During handling of the above exception")[0]
-    calls = re.findall(r'File "([^"]+)", line \d+, in (step|reset)\n', first)
-    if not calls:
-        return None
-    own = [call for path, call in calls if "site-packages" not in path]  # the user's environment, not a wrapper
-    lines = [line for line in first.splitlines() if re.match(r"[A-Za-z_][\w.]*(: |$)", line)]
-    return f"{(own or [calls[-1][1]])[-1]}()", (lines[-1] if lines else "an exception")
-
-
-class RayActorDied(WorkerDiedError):
-    """A collector=ray actor died (its process ended, or its node left the cluster); exit status 4."""
-
-    def __str__(self) -> str:
-        which = f"{self.worker} of {self.workers}" if self.worker is not None else f"of {self.workers}"
-        pid = f" (pid {self.pid})" if self.pid is not None else ""
-        return (
-            f"Ray collector actor {which}{pid} died after frame {self.frame} (the out-of-memory killer, a crash "
-            f"of its process or the loss of its node; Ray's session logs have its output); "
-            f"{_kept(self.checkpoint, self.emergency)}. Run again with resume=true to continue."
-        )
 
 
 def _env_kwargs(cfg: DictConfig, track_episode_starts: bool = False) -> dict:
