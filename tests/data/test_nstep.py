@@ -66,6 +66,29 @@ def test_every_loss_trains_with_n_step_returns(tmp_path, loss):
     assert list((tmp_path / "checkpoints").rglob("steps_to_next_obs*")), "no n-step transitions were stored"
 
 
+def test_a_run_stores_each_transition_with_the_observation_n_steps_on(tmp_path):
+    """The replay buffer of a run, as its checkpoint saved it: a transition's next observation is the
+    observation ``steps_to_next_obs`` steps on, or the last of its episode where the window reaches the
+    episode's end; the window is 3, shorter only where the batch (40 frames) or the episode (50 steps) ends."""
+    from cc_torchrl.trainers.checkpoint import latest_checkpoint
+    from cc_torchrl.trainers.loop import train
+
+    train(compose_config(tiny(["loss.n_step=3", "eval.episodes=0", "collector.total_frames=200",
+                               "collector.frames_per_batch=40", "checkpoint.every=200"], "td3")), tmp_path)
+    stored = TensorDict.load_memmap(latest_checkpoint(tmp_path) / "replay" / "data")["transitions"]
+    obs, nxt, done = stored["observation"], stored["next", "observation"], stored["next", "done"].squeeze(-1)
+    steps = stored["steps_to_next_obs"].reshape(-1)
+    assert len(stored) == 200
+    for t in range(len(stored) - 3):
+        k = int(steps[t])
+        left_in_batch, left_in_episode = 40 - t % 40, int(done[t:].int().argmax()) + 1
+        assert k == min(3, left_in_batch, left_in_episode), t
+        if done[t + k - 1]:  # the window ends the episode: its last next observation
+            assert torch.equal(nxt[t], nxt[t + k - 1]), t
+        else:
+            assert torch.equal(nxt[t], obs[t + k]), t
+
+
 def test_n_step_returns_with_prioritized_replay(tmp_path):
     from cc_torchrl.trainers.loop import train
 
