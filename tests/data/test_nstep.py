@@ -74,7 +74,8 @@ def test_a_run_stores_each_transition_with_the_observation_n_steps_on(tmp_path):
     from cc_torchrl.trainers.loop import train
 
     train(compose_config(tiny(["loss.n_step=3", "eval.episodes=0", "collector.total_frames=200",
-                               "collector.frames_per_batch=40", "checkpoint.every=200"], "td3")), tmp_path)
+                               "collector.frames_per_batch=40", "collector.init_random_frames=80",
+                               "checkpoint.every=200"], "td3")), tmp_path)
     stored = TensorDict.load_memmap(latest_checkpoint(tmp_path) / "replay" / "data")["transitions"]
     obs, nxt, done = stored["observation"], stored["next", "observation"], stored["next", "done"].squeeze(-1)
     steps = stored["steps_to_next_obs"].reshape(-1)
