@@ -1,19 +1,12 @@
 """The speed benchmarks run (on toy sizes) and write their tables; the figures themselves are not tested."""
 
-import subprocess
-import sys
-from pathlib import Path
-
-REPO = Path(__file__).resolve().parents[1]
+from tests.conftest import run_benchmark
 
 
 def test_update_throughput_runs_every_contender_and_writes_its_table(tmp_path):
     out = tmp_path / "update_throughput.md"
-    cmd = [sys.executable, "-m", "benchmarks.update_throughput", "--rounds", "1", "--seconds", "0.05",
-           "--hidden", "8", "8", "--batch-size", "8", "--sd3-hidden", "8", "8", "--sd3-batch-size", "4",
-           "--plain", "--markdown", str(out)]
-    result = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr[-3000:]
+    run_benchmark("update_throughput", "--rounds", "1", "--seconds", "0.05", "--hidden", "8", "8", "--batch-size",
+                  "8", "--sd3-hidden", "8", "8", "--sd3-batch-size", "4", "--plain", "--markdown", str(out))
     rows = [line for line in out.read_text().splitlines() if line.startswith("| ") and "---" not in line]
     assert [row.split(" | ")[:2] for row in rows] == [["| loss", "modules"]] + [
         [f"| {name}", shape] for shape in ("builders", "user") for name in ("DDPG", "TD3", "SAC", "SD3")]

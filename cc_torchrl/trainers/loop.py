@@ -103,14 +103,13 @@ class Run:
         total: the frame budget.
         resumed_from: the checkpoint this process continues, or ``None``.
         device: where the collector puts its batches.
-        episode_starts: whether the collector's environments track episode starts (``is_init``),
-            which the policy reads (see :func:`reads_episode_starts`).
     """
 
     def __init__(self, cfg, run_dir: Path, state: RunState, *, env, eval_env, policy, buffer, total: int,
-                 resumed_from: Path | None, device, episode_starts: bool = False) -> None:
+                 resumed_from: Path | None, device) -> None:
         self.cfg, self.run_dir, self.state, self.device = cfg, run_dir, state, device
-        self.episode_starts = episode_starts
+        # the collector's environments track episode starts (is_init) where the policy reads them
+        self.episode_starts = reads_episode_starts(policy)
         self.env, self.eval_env, self.policy, self.buffer, self.total = env, eval_env, policy, buffer, total
         # store what the loss reads (and the flags), not the policy's intermediate outputs
         self.stored_keys = {*state.loss.in_keys, ("next", "done"), ("next", "truncated")}
@@ -122,7 +121,8 @@ class Run:
             self.logger = make_logger(cfg, run_dir)
         self.max_steps = cfg.env.max_episode_steps or env_spec(cfg.env.name).max_episode_steps or 1000
         self.multi = cfg.collector.name in MULTIPROCESS_COLLECTORS  # the environments run in worker processes
-        self.pushes = self.multi or cfg.collector.name == "ray"  # the workers hold their own copy of the weights
+        self.ray = cfg.collector.name == "ray"  # Ray actors collect, here or on a cluster
+        self.pushes = self.multi or self.ray  # the workers hold their own copy of the weights
         self.worker_errors = run_dir / ".worker_errors"  # what a worker's environment raised (multi_sync, async)
         self.unsynced = 0  # updates since the workers last received the policy weights
         self.window: list = []
@@ -186,7 +186,7 @@ class Run:
         except WorkerWatch.WorkerDied:
             raise
         except Exception as err:  # noqa: BLE001 - the environment's own exceptions surface here
-            if self.pushes and not self.multi:
+            if self.ray:
                 self._ray_failure(err)  # a Ray actor died or raised: one line, after a checkpoint
             call = env_call(err)
             if call is None and not self.multi:
@@ -368,7 +368,7 @@ class Run:
                 with workers_ignore_stop_signals():
                     collector = make_collector(cfg.collector.name, WorkerEnvGuard(make_copies, self.worker_errors),
                                                self.policy, num_workers=cfg.collector.num_workers, **kwargs)
-            elif cfg.collector.name == "ray":  # Ray actors, here or on a cluster (the run directory may be far)
+            elif self.ray:  # Ray actors, here or on a cluster (the run directory may be far)
                 collector = make_collector("ray", make_copies, self.policy, num_workers=cfg.collector.num_workers,
                                            ray_address=cfg.collector.get("ray_address"), **kwargs)
                 # the actors' ids, to name the one that dies (the collector forgets them when one does)
@@ -378,7 +378,7 @@ class Run:
                 collector = make_collector("sync", make_copies, self.policy, env=env, **kwargs)
             collector.set_seed(cfg.seed + frames)
         except Exception as err:  # noqa: BLE001 - the environment's first reset runs here
-            if cfg.collector.name == "ray":
+            if self.ray:
                 self._ray_failure(err)  # an actor that could not start: one line
             call = env_call(err)
             if call is None:
@@ -479,8 +479,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     spec = spec_named(cfg.loss.name)
     loss = build_loss(cfg.loss, cfg.network, env, env_name=cfg.env.name).to(device)
     policy = build_policy(loss, cfg.loss, env, spec=spec)
-    episode_starts = reads_episode_starts(policy)
-    if episode_starts:  # the policy resets on the environment's episode-start flag (OU noise)
+    if reads_episode_starts(policy):  # the policy resets on the environment's episode-start flag (OU noise)
         env.append_transform(InitTracker())
     update = UpdateStep(
         loss,
@@ -518,5 +517,5 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
             trim_csv_logs(run_dir / "logs", state.frames)
         log.info("resuming from %s (%d frames)", resume_from, state.frames)
     run = Run(cfg, run_dir, state, env=env, eval_env=eval_env, policy=policy, buffer=buffer, total=total,
-              resumed_from=resume_from, device=device, episode_starts=episode_starts)
+              resumed_from=resume_from, device=device)
     return run.run()

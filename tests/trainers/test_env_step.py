@@ -1,9 +1,6 @@
 """The float32 cast before TorchRL: the same observations as TorchRL's ``DoubleToFloat``, and what it leaves."""
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
@@ -17,9 +14,7 @@ from torchrl.modules import OrnsteinUhlenbeckProcessModule
 from cc_torchrl.envs import make_env
 from cc_torchrl.trainers.builders import build_loss, build_policy
 from cc_torchrl.trainers.loop import reads_episode_starts, train
-from tests.conftest import compose_config, tiny
-
-REPO = Path(__file__).resolve().parents[2]
+from tests.conftest import compose_config, run_benchmark, tiny
 
 
 def _transforms(env):
@@ -91,10 +86,8 @@ def test_float64_actions_still_get_doubletofloat():
 
 def test_env_step_benchmark_writes_its_table(tmp_path):
     out, data = tmp_path / "env_step.md", tmp_path / "env_step.json"
-    cmd = [sys.executable, "-m", "benchmarks.env_step", "--envs", "Pendulum-v1", "--rounds", "1", "--frames", "50",
-           "--threads", "1", "--markdown", str(out), "--json", str(data)]
-    result = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True, timeout=300)
-    assert result.returncode == 0, result.stderr[-3000:]
+    run_benchmark("env_step", "--envs", "Pendulum-v1", "--rounds", "1", "--frames", "50", "--threads", "1",
+                  "--markdown", str(out), "--json", str(data))
     assert out.read_text().startswith("Command: `python -m benchmarks.env_step --envs Pendulum-v1")
     rows = [line for line in out.read_text().splitlines() if line.startswith("| Pendulum-v1 |")]
     assert len(rows) == 1
