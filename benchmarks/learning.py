@@ -19,6 +19,8 @@ implementation. Not a test: it takes minutes to hours. Run from the repository r
     python -m benchmarks.learning --paper --impl sb3 --losses td3 --envs Hopper-v5 --frames 100000
     python -m benchmarks.learning --paper --losses td3 --envs Hopper-v5 --frames 100000 \
         --tag n_step=3 -- loss.n_step=3
+    python -m benchmarks.learning --paper --impl sb3 --losses td3 --envs Hopper-v5 --frames 100000 \
+        --tag n_step=3 -- loss.n_step=3    # SB3's NStepReplayBuffer; overrides it cannot express are refused
     python -m benchmarks.learning --paper --losses sd3 --envs HalfCheetah-v5 --frames 100000 \
         --checkpoint-every 5000      # run again, after a stop, to go on from the last checkpoint
 
@@ -51,6 +53,30 @@ PUBLISHED_100K = {
     ("HalfCheetah-v5", "sd3"): (6670, "SD3 authors' result files, 5 seeds, v2"),
     ("Hopper-v5", "sd3"): (1370, "SD3 authors' result files, 5 seeds, v2"),
 }
+
+
+#: the cc-train overrides the Stable-Baselines3 baseline can express, and its option for each
+SB3_OPTIONS = {"loss.n_step": "--n-step"}
+
+
+def sb3_options(extra: list[str]) -> list[str]:
+    """``extra``'s cc-train overrides as the SB3 baseline's options; an override it has none for is an error.
+
+    >>> sb3_options(["loss.n_step=3"])
+    ['--n-step=3']
+    >>> sb3_options(["replay.size=25000"])
+    Traceback (most recent call last):
+    ...
+    ValueError: override 'replay.size=25000' has no Stable-Baselines3 counterpart; --impl sb3 takes only loss.n_step
+    """
+    options = []
+    for override in extra:
+        key, _, value = override.partition("=")
+        if key not in SB3_OPTIONS:
+            raise ValueError(f"override {override!r} has no Stable-Baselines3 counterpart; --impl sb3 takes only "
+                             f"{', '.join(SB3_OPTIONS)}")
+        options.append(f"{SB3_OPTIONS[key]}={value}")
+    return options
 
 
 def run_key(r: dict) -> tuple:
@@ -96,7 +122,7 @@ def run_one(job: dict, out: Path, extra: list[str], threads: int | None) -> dict
         cmd = [
             sys.executable, "-m", "benchmarks.sb3_baseline", f"--algo={loss}", f"--env={env}",
             f"--frames={frames}", f"--seed={seed}", f"--eval-every={eval_every}",
-            f"--episodes={job['episodes']}", f"--out={run_dir}",
+            f"--episodes={job['episodes']}", *sb3_options(extra), f"--out={run_dir}",
         ]
         shown = "python -m " + " ".join(cmd[2:-1])
     env_vars = dict(os.environ)
@@ -220,6 +246,11 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     parser.add_argument("extra", nargs="*", help="further cc-train overrides, after --")
     args = parser.parse_args()
+    if "sb3" in args.impl:
+        try:
+            sb3_options(args.extra)
+        except ValueError as e:
+            parser.error(str(e))
     args.out.mkdir(parents=True, exist_ok=True)
     threads = 1 if args.jobs > 1 else None
     jobs = [dict(impl=impl, loss=loss, env=env, frames=args.frames or DEFAULT_BUDGETS.get(env, 10_000), seed=seed,

@@ -32,15 +32,17 @@ DEVIATIONS = {
 }
 
 
-def build(algo: str, env_id: str, seed: int, frames: int):
+def build(algo: str, env_id: str, seed: int, frames: int, n_step: int = 1):
     """The SB3 model of ``experiment=<algo>_paper`` for a budget of ``frames``.
 
     The warm-up is the presets' ``${cc.warmup:10000}``: 10,000 frames, or a tenth of a smaller budget
-    (DDPG's preset keeps the default 1,000).
+    (DDPG's preset keeps the default 1,000). With ``n_step`` > 1 the replay buffer is SB3's
+    ``NStepReplayBuffer``, its counterpart of ``loss.n_step``.
     """
     import numpy as np
     import torch
     from stable_baselines3 import DDPG, SAC, TD3
+    from stable_baselines3.common.buffers import NStepReplayBuffer
     from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise
 
     import gymnasium as gym
@@ -50,6 +52,8 @@ def build(algo: str, env_id: str, seed: int, frames: int):
     dim = env.action_space.shape[0]
     common = dict(train_freq=1, gradient_steps=1, gamma=0.99, buffer_size=1_000_000, device="cpu",
                   seed=seed, verbose=0)
+    if n_step > 1:
+        common.update(replay_buffer_class=NStepReplayBuffer, replay_buffer_kwargs=dict(n_steps=n_step, gamma=0.99))
     if algo == "td3":
         return TD3("MlpPolicy", env, learning_rate=1e-3, batch_size=100, tau=0.005, learning_starts=warmup,
                    policy_delay=2, target_policy_noise=0.2, target_noise_clip=0.5,
@@ -81,8 +85,11 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--eval-every", type=int, default=5_000)
     parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--n-step", type=int, default=1, help="n-step returns (SB3's NStepReplayBuffer)")
     parser.add_argument("--out", type=Path, required=True)
     args = parser.parse_args()
+    if args.n_step < 1:
+        parser.error(f"--n-step={args.n_step}: expected a whole number of steps >= 1")
 
     import gymnasium as gym
     from stable_baselines3.common.callbacks import BaseCallback
@@ -99,7 +106,7 @@ def main() -> None:
                 curve.append((self.num_timesteps, float(mean)))
             return True
 
-    model = build(args.algo, args.env, args.seed, args.frames)
+    model = build(args.algo, args.env, args.seed, args.frames, args.n_step)
     start = time.perf_counter()
     model.learn(args.frames, callback=Evaluate())
     wall = time.perf_counter() - start
@@ -110,7 +117,7 @@ def main() -> None:
     summary = {
         "env": args.env, "loss": args.algo, "seed": args.seed, "frames": args.frames,
         "eval_return_mean": curve[-1][1], "best_eval_return": max(r for _, r in curve),
-        "wall_time_s": round(wall, 1), "fps": round(args.frames / wall, 1), "deviations": DEVIATIONS[args.algo],
+        "wall_time_s": round(wall, 1), "fps": round(args.frames / wall, 1), "n_step": args.n_step, "deviations": DEVIATIONS[args.algo],
     }
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
 

@@ -1,4 +1,6 @@
-"""The speed benchmarks run (on toy sizes) and write their tables; the figures themselves are not tested."""
+"""The benchmarks run (on toy sizes) and write their tables, and hand the baselines what they can express; the figures themselves are not tested."""
+
+import pytest
 
 from tests.conftest import run_benchmark
 
@@ -13,3 +15,24 @@ def test_update_throughput_runs_every_contender_and_writes_its_table(tmp_path):
     assert "plain PyTorch updates/s" in rows[0] and "cc_torchrl generic updates/s" in rows[0]
     assert "cc_torchrl unblocked updates/s" in rows[0]
     assert out.read_text().startswith("Command: `python -m benchmarks.update_throughput --rounds 1")
+
+
+def test_the_learning_benchmark_gives_sb3_only_the_overrides_it_can_express():
+    from benchmarks.learning import sb3_options
+
+    assert sb3_options(["loss.n_step=3"]) == ["--n-step=3"]
+    assert sb3_options([]) == []
+    with pytest.raises(ValueError, match=r"override 'replay.size=25000' has no Stable-Baselines3 counterpart"):
+        sb3_options(["loss.n_step=3", "replay.size=25000"])
+
+
+def test_the_sb3_baseline_with_n_step_samples_n_step_returns():
+    pytest.importorskip("stable_baselines3")
+    from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
+
+    from benchmarks.sb3_baseline import build
+
+    plain, nstep = build("td3", "Pendulum-v1", 0, 1000), build("td3", "Pendulum-v1", 0, 1000, n_step=3)
+    assert type(plain.replay_buffer) is ReplayBuffer
+    assert isinstance(nstep.replay_buffer, NStepReplayBuffer)
+    assert (nstep.replay_buffer.n_steps, nstep.replay_buffer.gamma) == (3, 0.99)
