@@ -49,8 +49,10 @@ def make_collector(kind: str, make_env: Callable[[], EnvBase], policy, *, num_wo
         num_workers: worker processes (``multi_sync`` and ``async``), or Ray actors (``ray``).
         env: the environment a ``sync`` collector steps (default: ``make_env()``).
         ray_address: ``ray``: the Ray cluster to join (``ray.init(address=...)``: ``"auto"``,
-            ``"ray://<head>:10001"``); ``None`` starts a local Ray instance for the collector (or uses
-            the one this process already started), which it shuts down with the collector.
+            ``"ray://<head>:10001"``); ``None`` joins the cluster that the ``RAY_ADDRESS``
+            environment variable names, as ``ray.init`` does, and without it starts a local Ray
+            instance for the collector (or uses the one this process already started), which it
+            shuts down with the collector.
         **kwargs: the collector's own arguments (``frames_per_batch``, ``total_frames``, ...); for
             ``ray``, those ``RayCollector`` does not take go to every actor's ``Collector``.
 
@@ -98,6 +100,9 @@ def _ray_collector(make_env: Callable[[], EnvBase], policy, *, num_workers: int,
     # a local instance: no dashboard (its start is most of Ray's), as many CPUs as actors if there are
     # fewer cores; the actors' output stays in Ray's session logs, their errors reach the learner
     init = {"include_dashboard": False, "log_to_driver": False, "logging_level": "warning"}
+    # Ray's own convention: with no address given, RAY_ADDRESS names the cluster to join (ray.init
+    # would join it anyway, and then refuse the num_cpus meant for a local instance)
+    address = address if address is not None else (os.environ.get("RAY_ADDRESS") or None)
     init.update({"address": address} if address is not None
                 else {"num_cpus": max(os.cpu_count() or 1, num_workers)})
     with warnings.catch_warnings():

@@ -39,6 +39,28 @@ def test_ray_address_is_checked(overrides, message):
     assert message in str(caught.value)
 
 
+@pytest.mark.parametrize("env_address, address, expected", [
+    (None, None, {"num_cpus": 2}),  # a local instance
+    ("10.0.0.1:6379", None, {"address": "10.0.0.1:6379"}),  # Ray's convention: RAY_ADDRESS is the cluster
+    ("10.0.0.1:6379", "auto", {"address": "auto"}),  # collector.ray_address wins over it
+])
+def test_the_ray_collector_joins_the_cluster_ray_address_names(monkeypatch, env_address, address, expected):
+    pytest.importorskip("ray")
+    import torchrl.collectors.distributed as distributed
+
+    from cc_torchrl.data.collectors import _ray_collector
+
+    seen = {}
+    monkeypatch.setattr(distributed, "RayCollector", lambda *a, ray_init_config, **kw: seen.update(ray_init_config))
+    monkeypatch.setattr("os.cpu_count", lambda: 2)
+    if env_address is None:
+        monkeypatch.delenv("RAY_ADDRESS", raising=False)
+    else:
+        monkeypatch.setenv("RAY_ADDRESS", env_address)
+    _ray_collector(lambda: None, None, num_workers=1, address=address, frames_per_batch=10)
+    assert {k: v for k, v in seen.items() if k in ("address", "num_cpus")} == expected
+
+
 @pytest.fixture
 def ray():
     ray = pytest.importorskip("ray")
