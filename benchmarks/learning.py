@@ -182,8 +182,8 @@ def write_table(results: list[dict], path: Path) -> str:
     lines = [
         "Written by `python -m benchmarks.learning` (the commands of each group's runs are below the table). "
         "Final and best deterministic evaluation return (mean ± std over seeds; Stable-Baselines3's with its "
-        "number of seeds); runs went two at a time on one thread each, on a 2-core machine, so wall times and "
-        "frames/s are not speed figures.",
+        "number of seeds); runs shared a 2-core machine (two at a time on one thread each, or one alone on two), "
+        "so wall times and frames/s are not speed figures.",
         "",
         *rows,
         "",
