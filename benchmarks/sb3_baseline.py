@@ -117,7 +117,8 @@ def main() -> None:
     summary = {
         "env": args.env, "loss": args.algo, "seed": args.seed, "frames": args.frames,
         "eval_return_mean": curve[-1][1], "best_eval_return": max(r for _, r in curve),
-        "wall_time_s": round(wall, 1), "fps": round(args.frames / wall, 1), "n_step": args.n_step, "deviations": DEVIATIONS[args.algo],
+        "wall_time_s": round(wall, 1), "fps": round(args.frames / wall, 1), "n_step": args.n_step,
+        "deviations": DEVIATIONS[args.algo],
     }
     (args.out / "summary.json").write_text(json.dumps(summary, indent=2))
 

@@ -1,4 +1,4 @@
-"""The benchmarks run (on toy sizes) and write their tables, and hand the baselines what they can express; the figures themselves are not tested."""
+"""The benchmarks run (on toy sizes), write their tables and give their baselines the options they take."""
 
 import pytest
 
@@ -26,7 +26,7 @@ def test_the_learning_benchmark_gives_sb3_only_the_overrides_it_can_express():
         sb3_options(["loss.n_step=3", "replay.size=25000"])
 
 
-def test_the_sb3_baseline_with_n_step_samples_n_step_returns():
+def test_the_sb3_baseline_with_n_step_uses_sb3s_n_step_buffer():
     pytest.importorskip("stable_baselines3")
     from stable_baselines3.common.buffers import NStepReplayBuffer, ReplayBuffer
 
