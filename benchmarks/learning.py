@@ -122,7 +122,7 @@ def run_one(job: dict, out: Path, extra: list[str], threads: int | None) -> dict
         cmd = [
             sys.executable, "-m", "benchmarks.sb3_baseline", f"--algo={loss}", f"--env={env}",
             f"--frames={frames}", f"--seed={seed}", f"--eval-every={eval_every}",
-            f"--episodes={job['episodes']}", *sb3_options(extra), f"--out={run_dir}",
+            f"--episodes={job['episodes']}", *job["sb3_options"], f"--out={run_dir}",
         ]
         shown = "python -m " + " ".join(cmd[2:-1])
     env_vars = dict(os.environ)
@@ -246,16 +246,15 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     parser.add_argument("extra", nargs="*", help="further cc-train overrides, after --")
     args = parser.parse_args()
-    if "sb3" in args.impl:
-        try:
-            sb3_options(args.extra)
-        except ValueError as e:
-            parser.error(str(e))
+    try:
+        sb3_extra = sb3_options(args.extra) if "sb3" in args.impl else []
+    except ValueError as e:
+        parser.error(str(e))
     args.out.mkdir(parents=True, exist_ok=True)
     threads = 1 if args.jobs > 1 else None
     jobs = [dict(impl=impl, loss=loss, env=env, frames=args.frames or DEFAULT_BUDGETS.get(env, 10_000), seed=seed,
                  tag=args.tag, paper=args.paper, eval_every=args.eval_every, episodes=args.episodes,
-                 checkpoint_every=args.checkpoint_every)
+                 checkpoint_every=args.checkpoint_every, sb3_options=sb3_extra)
             for seed in args.seeds for impl in args.impl for env in args.envs for loss in args.losses]
     store = args.out / "learning.json"
     with concurrent.futures.ThreadPoolExecutor(max_workers=args.jobs) as pool:
