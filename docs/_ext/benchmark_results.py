@@ -5,6 +5,7 @@ docstring (what it measures and the commands that run it), then whatever the res
 ``benchmarks/results/`` holds for it:
 
 * ``<name>.md``  -- a Markdown table (what ``benchmarks.learning`` writes), shown as a table;
+* ``<name>_<variant>.md`` -- more tables of the same script (another machine, say), shown after it;
 * ``<name>.png`` -- a figure;
 * ``<name>.txt`` -- the script's printed output, shown as it is
   (``python -m benchmarks.<name> ... | tee benchmarks/results/<name>.txt``).
@@ -98,10 +99,10 @@ def results_lines(name: str) -> list[str]:
     """What ``benchmarks/results/`` holds for the script ``name``: its table, figure and output, as reST."""
     out: list[str] = []
     found = False
-    table = RESULTS / f"{name}.md"
-    if table.is_file():
-        found = True
-        out += [f"Results (``benchmarks/results/{table.name}``):", "", *markdown_tables(table.read_text())]
+    for table in [RESULTS / f"{name}.md", *sorted(RESULTS.glob(f"{name}_*.md"))]:
+        if table.is_file():
+            found = True
+            out += [f"Results (``benchmarks/results/{table.name}``):", "", *markdown_tables(table.read_text())]
     figure = RESULTS / f"{name}.png"
     if figure.is_file():
         found = True
