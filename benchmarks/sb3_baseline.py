@@ -53,7 +53,8 @@ def build(algo: str, env_id: str, seed: int, frames: int, n_step: int = 1):
     common = dict(train_freq=1, gradient_steps=1, gamma=0.99, buffer_size=1_000_000, device="cpu",
                   seed=seed, verbose=0)
     if n_step > 1:
-        common.update(replay_buffer_class=NStepReplayBuffer, replay_buffer_kwargs=dict(n_steps=n_step, gamma=common["gamma"]))
+        common.update(replay_buffer_class=NStepReplayBuffer,
+                      replay_buffer_kwargs=dict(n_steps=n_step, gamma=common["gamma"]))
     if algo == "td3":
         return TD3("MlpPolicy", env, learning_rate=1e-3, batch_size=100, tau=0.005, learning_starts=warmup,
                    policy_delay=2, target_policy_noise=0.2, target_noise_clip=0.5,
