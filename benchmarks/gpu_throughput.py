@@ -1,14 +1,13 @@
-"""GPU throughput: frames/s of ``cc-train`` for SAC and TD3 on HalfCheetah-v5 on a CUDA device, eager and compiled.
+"""GPU throughput: frames/s of ``cc-train`` for SAC and TD3 on HalfCheetah-v5 on a CUDA device, per update mode.
 
 One prepared run for a machine with a GPU: each algorithm trains with ``device=cuda`` (the
 replay storage, the networks, the update and the collector's batches on the GPU; the MuJoCo
-environment on the CPU), 256-256 networks, batch 256, one update per collected frame, once
-eager and once with ``compile=true`` (``torch.compile`` of the losses). The table puts each
-learning-phase rate (the run's own ``train/fps`` rows after the warm-up, as in
-``benchmarks/end_to_end.py``) next to the published H100 figures for the same work: plain eager
-PyTorch SAC 127 and TD3 272 frames/s, ``torch.compile`` with CUDA graphs 725 and 936. CUDA-graph
-capture of the update is not part of ``compile=true`` yet, so the compiled row measures
-``torch.compile`` alone.
+environment on the CPU), 256-256 networks, batch 256, one update per collected frame, in four
+modes: eager, ``compile=true`` (``torch.compile`` of the losses), ``cudagraphs=true`` (each
+update pass captured in a CUDA graph) and both. The table puts each learning-phase rate (the
+run's own ``train/fps`` rows after the warm-up, as in ``benchmarks/end_to_end.py``) next to the
+published H100 figures for the same work: plain eager PyTorch SAC 127 and TD3 272 frames/s,
+``torch.compile`` with CUDA graphs 725 and 936.
 
 Refuses to run without a CUDA device (``--device cpu`` runs the same script on the CPU, to check
 it). Run from the repository root::
@@ -32,9 +31,15 @@ from benchmarks.end_to_end import learning_fps, run
 PUBLISHED_H100 = {"sac": (127, 725), "td3": (272, 936)}
 
 
-def command(algo: str, device: str, compile: bool, frames: int, warmup: int, run_dir: Path) -> list[str]:
+#: mode -> (compile, cudagraphs)
+MODES = {"eager": (False, False), "compile": (True, False), "cudagraphs": (False, True),
+         "compile+cudagraphs": (True, True)}
+
+
+def command(algo: str, device: str, mode: str, frames: int, warmup: int, run_dir: Path) -> list[str]:
+    compile, cudagraphs = MODES[mode]
     return [sys.executable, "-m", "cc_torchrl.train", f"loss={algo}", "env=halfcheetah", f"device={device}",
-            f"compile={str(compile).lower()}", f"collector.total_frames={frames}",
+            f"compile={str(compile).lower()}", f"cudagraphs={str(cudagraphs).lower()}", f"collector.total_frames={frames}",
             f"collector.init_random_frames={warmup}", "network.hidden_sizes=[256,256]", "optim.batch_size=256",
             "optim.utd_ratio=1", "eval.episodes=0", "checkpoint.every=0", "checkpoint.final=false", "logger=csv",
             "logger.every=500", "health.enabled=false", f"hydra.run.dir={run_dir}"]
@@ -59,6 +64,7 @@ def markdown(rows: list[dict], device_name: str) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--algos", nargs="+", choices=sorted(PUBLISHED_H100), default=["sac", "td3"])
+    parser.add_argument("--modes", nargs="+", choices=list(MODES), default=list(MODES))
     parser.add_argument("--device", default="cuda")
     parser.add_argument("--frames", type=int, default=20_000)
     parser.add_argument("--warmup", type=int, default=5_000)
@@ -74,14 +80,14 @@ def main() -> None:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for algo in args.algos:
-            for compiled in (False, True):
-                run_dir = Path(tmp) / f"{algo}_{compiled}"
-                wall, _ = run(command(algo, args.device, compiled, args.frames, args.warmup, run_dir))
-                row = {"algo": algo, "mode": "compile" if compiled else "eager", "frames": args.frames,
+            for mode in args.modes:
+                run_dir = Path(tmp) / f"{algo}_{mode}"
+                wall, _ = run(command(algo, args.device, mode, args.frames, args.warmup, run_dir))
+                row = {"algo": algo, "mode": mode, "frames": args.frames,
                        "warmup": args.warmup, "fps": args.frames / wall,
                        "learning_fps": learning_fps(run_dir, args.warmup)}
                 rows.append(row)
-                print(f"{algo} {row['mode']:<8} {row['fps']:.1f} frames/s whole, {row['learning_fps']:.1f} learning",
+                print(f"{algo} {row['mode']:<18} {row['fps']:.1f} frames/s whole, {row['learning_fps']:.1f} learning",
                       flush=True)
     _report.write_results(args.json, rows, args.markdown, lambda: markdown(rows, name))
 

@@ -55,8 +55,8 @@ def test_resume_keeps_the_run_and_applies_what_may_change(tmp_path):
     assert refused.stderr.splitlines() == [
         f"cc-train: error: resume=true but loss=sac sets loss.name='sac', and {ckpt} was trained with "
         "loss.name='td3'; expected no change to it (on resume only the learning rates, optim.max_grad_norm, "
-        "optim.utd_ratio, env.reward_scale, the budget and the collector, eval, logger, checkpoint, health, device "
-        "and compile settings may change; resume=false, or another hydra.run.dir, to start over)."]
+        "optim.utd_ratio, env.reward_scale, the budget and the collector, eval, logger, checkpoint, health, device, "
+        "compile and cudagraphs settings may change; resume=false, or another hydra.run.dir, to start over)."]
     after = {p.name: p.read_text() for p in hydra_dir.iterdir()}
     assert {k: v for k, v in after.items() if k != "hydra.yaml"} == {k: v for k, v in before.items()
                                                                      if k != "hydra.yaml"}

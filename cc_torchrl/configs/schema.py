@@ -181,6 +181,10 @@ class TrainConfig:
     #: auto | cpu | cuda | cuda:N (must exist on this machine)
     device: str = ranged("auto", Check(lambda v: device_problem(v) is None, "auto, cpu or an existing device"))
     compile: bool = False  #: torch.compile the update step's losses (equal to eager; slower than eager on CPU for now)
+    #: capture the update's passes in CUDA graphs on a CUDA device, checking for NaN and Inf on the device
+    #: (fused Adam skips a faulty step; the run stops after that collector batch); on the CPU the same code runs
+    #: uncaptured
+    cudagraphs: bool = False
     resume: bool = False  #: continue from the latest checkpoint in the run directory
 
 

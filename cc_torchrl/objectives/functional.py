@@ -123,18 +123,22 @@ def gaussian_log_density(noise: Tensor, std: float | Tensor) -> Tensor:
     """Log density of ``noise`` under ``N(0, std^2 I)``, summed over the last dimension.
 
     A zero standard deviation has no density; the importance-sampling correction is then a
-    constant, so zero is returned.
+    constant, so zero is returned. The choice is made on the device, without a host
+    synchronization (the update can be captured in a CUDA graph).
 
     Examples:
         >>> gaussian_log_density(torch.zeros(1, 2), 1.0)
         tensor([-1.8379])
+        >>> gaussian_log_density(torch.ones(1, 2), torch.tensor([0.0, 1.0]))
+        tensor([0.])
     """
     std = torch.as_tensor(std, dtype=noise.dtype, device=noise.device).expand(noise.shape[-1:])
-    if bool((std == 0).any()):
-        return torch.zeros(noise.shape[:-1], dtype=noise.dtype, device=noise.device)
+    zero = std == 0
+    std = torch.where(zero, torch.ones_like(std), std)
     z = noise / std
     log_norm = torch.log(std).sum() + 0.5 * noise.shape[-1] * math.log(2 * math.pi)
-    return -0.5 * z.pow(2).sum(-1) - log_norm
+    density = -0.5 * z.pow(2).sum(-1) - log_norm
+    return torch.where(zero.any(), torch.zeros_like(density), density)
 
 
 def softmax_weights(q: Tensor, beta: float, log_density: Tensor | None = None) -> Tensor:

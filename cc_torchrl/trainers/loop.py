@@ -226,6 +226,8 @@ class Run:
                 self.window.append(state.update(self.buffer))
                 state.credit -= 1
                 self.unsynced += 1
+            if state.update.cudagraphs:  # the device-side record of this batch's updates
+                state.update.check_finite()
         except NonFiniteError as err:
             err.frame, err.checkpoint = state.frames, self.last_ckpt["path"]
             raise
@@ -489,6 +491,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
         max_grad_norm=cfg.optim.max_grad_norm,
         sequential=bool(cfg.loss.get("sequential", False)),
         compile=cfg.compile,
+        cudagraphs=cfg.cudagraphs,
         spec=spec,
     )
     buffer = make_replay_buffer(

@@ -17,15 +17,15 @@ log = logging.getLogger("cc_torchrl")
 
 #: The keys a resumed run may change, the settings that no saved state depends on (the learning rates, the
 #: reward scale, the budget and the collector, evaluation, logging, checkpoints, health checks, device,
-#: compile). Every other key (the loss, the networks, the environment, the replay buffer, the target
+#: compile, cudagraphs). Every other key (the loss, the networks, the environment, the replay buffer, the target
 #: updater, the seed, the batch size, the weight decay) is the checkpoint's, and a change is refused.
 RESUME_FREE = (
     "optim.lr", "optim.actor_lr", "optim.critic_lr", "optim.alpha_lr", "optim.max_grad_norm", "optim.utd_ratio",
     "env.reward_scale", "env.default_frames", "collector", "eval", "logger", "checkpoint", "health", "device",
-    "compile", "resume",
+    "compile", "cudagraphs", "resume",
 )
 _FREE_TEXT = ("on resume only the learning rates, optim.max_grad_norm, optim.utd_ratio, env.reward_scale, the budget "
-              "and the collector, eval, logger, checkpoint, health, device and compile settings may change")
+              "and the collector, eval, logger, checkpoint, health, device, compile and cudagraphs settings may change")
 
 
 def is_free(key: str) -> bool:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import CudaGraphModule
 from torchrl.data import TensorDictReplayBuffer
 from torchrl.objectives.utils import TargetNetUpdater
 
@@ -34,27 +35,34 @@ def _all_finite(loss: torch.Tensor, grads: list[torch.Tensor]) -> torch.Tensor:
 
 
 class NonFiniteError(RuntimeError):
-    """A NaN or Inf loss or gradient; raised before the optimizer step, so no update is applied.
+    """A NaN or Inf loss or gradient; no update is applied from it.
 
     The update step fills ``term`` (``loss_qvalue``, ``loss_actor``, ...), ``kind`` (``loss`` or
     ``gradient``), ``value`` and ``update``; the training loop adds ``frame`` and the last good
-    ``checkpoint``.
+    ``checkpoint``. An update step with ``cudagraphs=True`` finds the fault at its next
+    :meth:`UpdateStep.check_finite`, with the optimizers having skipped the faulty steps on the
+    device: ``value`` is then ``None`` and ``since`` the first update the check covers.
     """
 
-    def __init__(self, term: str, kind: str, value: float, update: int) -> None:
-        super().__init__(term, kind, value, update)
-        self.term, self.kind, self.value, self.update = term, kind, value, update
+    def __init__(self, term: str, kind: str, value: float | None, update: int, since: int | None = None) -> None:
+        super().__init__(term, kind, value, update, since)
+        self.term, self.kind, self.value, self.update, self.since = term, kind, value, update, since
         self.frame: int | None = None
         self.checkpoint: str | None = None
 
     def __str__(self) -> str:
-        what = f"non-finite {self.term} ({self.value})" if self.kind == "loss" else (
-            f"non-finite gradient of {self.term} (norm {self.value})")
-        where = f"at update {self.update}" if self.frame is None else f"at frame {self.frame} (update {self.update})"
+        what = f"non-finite {self.term}" if self.kind == "loss" else f"non-finite gradient of {self.term}"
+        if self.value is not None:
+            what += f" ({self.value})" if self.kind == "loss" else f" (norm {self.value})"
+        updates = (f"update {self.update}" if self.since is None or self.since == self.update
+                   else f"updates {self.since}-{self.update}")
+        where = f"at {updates}" if self.frame is None else f"at frame {self.frame} ({updates})"
+        applied = ("the run stopped without applying this update" if self.since is None else
+                   "the optimizers skipped every non-finite step and the run stopped")
         kept = (f"the last checkpoint, {self.checkpoint}, is intact" if self.checkpoint
                 else "no checkpoint had been written yet")
         return (
-            f"{what} {where}: the run stopped without applying this update; {kept}. This usually means a NaN or "
+            f"{what} {where}: {applied}; {kept}. This usually means a NaN or "
             "Inf reward or observation from the environment, or diverging critics: check the environment's "
             "outputs, try a smaller optim.lr or env.reward_scale, optim.max_grad_norm, or "
             "env.normalize_observations=true."
@@ -77,6 +85,16 @@ class UpdateStep:
     A NaN or Inf in any loss or gradient raises :class:`NonFiniteError`, naming the loss term,
     before that optimizer steps: no update is applied from a non-finite value.
 
+    With ``cudagraphs=True`` each of the update's passes (critics only; critics, actor and
+    temperature) is one function free of host synchronization, and on a CUDA device each is
+    captured in a CUDA graph (tensordict's :class:`~tensordict.nn.CudaGraphModule`) and replayed
+    on the following calls; the sampling, the priorities and the target update run outside it.
+    The non-finite check then runs on the device: the fused Adam optimizers (required) skip a
+    step whose loss or gradients are not finite, through the ``found_inf`` flag
+    ``torch.amp.GradScaler`` uses, and :meth:`check_finite` -- one host synchronization,
+    called by the training loop after each collector batch -- raises the :class:`NonFiniteError`.
+    On the CPU the same functions run uncaptured.
+
     Args:
         loss: the loss module.
         optimizers: ``{"critic": ..., "actor": ..., "alpha": ...}`` (``alpha`` optional).
@@ -87,6 +105,7 @@ class UpdateStep:
         max_grad_norm: clip each network's gradient norm to this; ``None`` for no clipping.
         sequential: the pair-by-pair schedule of an algorithm with several pairs (SD3).
         compile: run the loss's ``value_loss`` and ``actor_loss`` through ``torch.compile``.
+        cudagraphs: the capturable update above (every optimizer a fused Adam).
         spec: the algorithm; by default the registered one of the loss's class.
 
     Examples:
@@ -124,6 +143,7 @@ class UpdateStep:
         max_grad_norm: float | None = None,
         sequential: bool = False,
         compile: bool = False,
+        cudagraphs: bool = False,
         spec: AlgorithmSpec | None = None,
     ) -> None:
         check_positive_int("UpdateStep: policy_delay", policy_delay)
@@ -153,6 +173,21 @@ class UpdateStep:
                 return loss.actor_loss(batch, **kwargs)
 
             self._value_loss, self._actor_loss = torch.compile(value_loss), torch.compile(actor_loss)
+        self.cudagraphs = cudagraphs
+        #: warm-up calls of each captured pass before its capture (``torch.compile`` compiles in them)
+        self.graph_warmup = 5 if compile else 2
+        self._graphs: dict[tuple[int | None, bool], object] = {}
+        self._flags: dict[str, torch.Tensor] = {}  # term -> [loss non-finite, loss or gradient non-finite]
+        self._checked = 0  # the updates the last check_finite covered
+        if cudagraphs:
+            for name, opt in optimizers.items():
+                if not all(group.get("fused") for group in opt.param_groups):
+                    raise ValueError(
+                        f"UpdateStep: cudagraphs=True needs fused Adam optimizers (torch.optim.Adam(..., fused=True)), "
+                        f"which skip a non-finite step on the device; the {name!r} optimizer is "
+                        f"{type(opt).__name__} without fused=True."
+                    )
+            self._make_capturable()
 
     def state_dict(self) -> dict:
         """Optimizer states, the update counter and the target updater's progress."""
@@ -168,6 +203,15 @@ class UpdateStep:
         for key, opt in self.optimizers.items():
             opt.load_state_dict(state["optimizers"][key])
         self.target_updater.load_state_dict(state["target_updater"])
+        self._checked = self.num_updates
+        if self.cudagraphs:  # the saved groups may come from a run without it
+            self._make_capturable()
+
+    def _make_capturable(self) -> None:
+        """Mark every optimizer group capturable (a fused Adam's steps are the same either way)."""
+        for opt in self.optimizers.values():
+            for group in opt.param_groups:
+                group["capturable"] = True
 
     def _optimize(self, *terms: tuple[str, torch.Tensor, str]) -> None:
         """Zero, backward, check, clip, step, for one or more ``(optimizer, loss, term)``.
@@ -181,6 +225,7 @@ class UpdateStep:
         _clear_grads(groups)
         total = terms[0][1] if len(terms) == 1 else sum(loss for _, loss, _ in terms)
         total.backward()
+        all_finite = None
         for (_, loss, term), params in zip(terms, groups, strict=True):
             grads = [p.grad for p in params if p.grad is not None]
             if self.max_grad_norm is not None:
@@ -188,23 +233,55 @@ class UpdateStep:
                 finite = torch.isfinite(loss.detach()) & torch.isfinite(grad_norm)
             else:
                 finite = _all_finite(loss.detach(), grads)
-            if not bool(finite):  # one sync per optimizer
+            if self.cudagraphs:  # recorded on the device, for check_finite
+                flag = self._flag(term, loss.device)
+                flag.logical_or_(torch.stack([~torch.isfinite(loss.detach()), ~finite]))
+                all_finite = finite if all_finite is None else all_finite & finite
+            elif not bool(finite):  # one sync per optimizer
                 _clear_grads(groups)
                 if not torch.isfinite(loss.detach()):
                     raise NonFiniteError(term, "loss", float(loss.detach()), self.num_updates)
                 raise NonFiniteError(term, "gradient", float(torch.nn.utils.get_total_norm(grads)), self.num_updates)
             if self.max_grad_norm is not None:
                 torch.nn.utils.clip_grads_with_norm_(params, self.max_grad_norm, grad_norm)
+        if all_finite is not None:  # a fused Adam skips the step (and keeps its step count) where this is one
+            skip = (~all_finite).float()
+            for name, _, _ in terms:
+                self.optimizers[name].found_inf = skip
         for name, _, _ in terms:
             self.optimizers[name].step()
 
-    def _pass(self, buffer: TensorDictReplayBuffer, batch: TensorDictBase, pair: int | None, actor_step: bool) -> dict:
+    def _flag(self, term: str, device: torch.device) -> torch.Tensor:
+        """The device-side record of ``term``'s non-finite steps since the last :meth:`check_finite`."""
+        flag = self._flags.get(term)
+        if flag is None:
+            flag = self._flags[term] = torch.zeros(2, dtype=torch.bool, device=device)
+        return flag
+
+    def check_finite(self) -> None:
+        """Raise :class:`NonFiniteError` for any non-finite loss or gradient since the last check.
+
+        Only for ``cudagraphs=True`` (otherwise every call has checked already): one host
+        synchronization, however many updates it covers. The optimizers skipped the faulty
+        steps, so no update was applied from a non-finite value.
+        """
+        since, self._checked = self._checked + 1, self.num_updates
+        if not self._flags:
+            return
+        flags = torch.stack(list(self._flags.values())).cpu()
+        if not bool(flags.any()):
+            return
+        for flag in self._flags.values():
+            flag.zero_()
+        term, (loss_bad, _) = next((t, f) for t, f in zip(self._flags, flags.tolist(), strict=True) if f[1])
+        raise NonFiniteError(term, "loss" if loss_bad else "gradient", None, self.num_updates, since=since)
+
+    def _steps(self, batch: TensorDictBase, pair: int | None, actor_step: bool) -> dict:
+        """The losses and optimizer steps of one pass: what a CUDA graph captures."""
         kwargs = {} if pair is None else {"pair": pair}
         loss_qvalue, metrics = self._value_loss(batch, **kwargs)
         suffix = "" if pair is None else f" (pair {pair + 1})"
         self._optimize(("critic", loss_qvalue, self._critic_key + suffix))
-        if "priority_weight" in batch.keys():  # sampled from a prioritized buffer
-            buffer.update_tensordict_priority(batch)
         metrics = {k: v for k, v in metrics.items() if v.ndim == 0}
         metrics[self._critic_key] = loss_qvalue.detach()
         if actor_step:
@@ -213,8 +290,40 @@ class UpdateStep:
             actor_metrics.pop("log_prob", None)  # per sample: not a metric
             self._optimize(("actor", loss_actor, "loss_actor" + suffix), *extra)
             metrics.update(extra_metrics, **actor_metrics, loss_actor=loss_actor.detach())
-            if self._pairwise_targets:
-                self.target_updater.step(pair=pair)
+        return metrics
+
+    def _captured(self, pair: int | None, actor_step: bool):
+        """The pass ``(pair, actor_step)`` as a function of the batch returning a tensordict, captured on CUDA."""
+        key = (pair, actor_step)
+        if key not in self._graphs:
+            priority_key = self.loss.tensor_keys.priority
+
+            def steps(batch: TensorDictBase) -> TensorDict:
+                out = TensorDict(self._steps(batch, pair, actor_step), [])
+                if "priority_weight" in batch.keys():  # the TD errors the loss wrote, for the buffer
+                    # a skipped step's NaN would poison the sum tree before check_finite stops the run
+                    out.set(priority_key, torch.nan_to_num(batch.get(priority_key), nan=0.0, posinf=0.0))
+                return out
+
+            device = next(self.loss.parameters()).device
+            if device.type == "cuda":
+                steps = CudaGraphModule(steps, warmup=self.graph_warmup, in_keys=[], out_keys=[], device=device)
+            self._graphs[key] = steps
+        return self._graphs[key]
+
+    def _pass(self, buffer: TensorDictReplayBuffer, batch: TensorDictBase, pair: int | None, actor_step: bool) -> dict:
+        if self.cudagraphs:
+            out = self._captured(pair, actor_step)(batch)
+            priority_key = self.loss.tensor_keys.priority
+            if priority_key in out.keys():
+                batch.set(priority_key, out.get(priority_key))
+            metrics = {k: v for k, v in out.items() if k != priority_key}
+        else:
+            metrics = self._steps(batch, pair, actor_step)
+        if "priority_weight" in batch.keys():  # sampled from a prioritized buffer
+            buffer.update_tensordict_priority(batch)
+        if actor_step and self._pairwise_targets:
+            self.target_updater.step(pair=pair)
         return metrics
 
     @property

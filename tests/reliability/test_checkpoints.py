@@ -173,8 +173,8 @@ def test_resume_with_other_model_settings_is_refused(tmp_path):
     assert str(caught.value) == (
         f"resume=true with optim.batch_size=64, but {tmp_path / CHECKPOINT_DIR / 'frames_000000000150'} was trained "
         "with optim.batch_size=32; expected the same value (on resume only the learning rates, optim.max_grad_norm, "
-        "optim.utd_ratio, env.reward_scale, the budget and the collector, eval, logger, checkpoint, health, device "
-        "and compile settings may change).")
+        "optim.utd_ratio, env.reward_scale, the budget and the collector, eval, logger, checkpoint, health, device, "
+        "compile and cudagraphs settings may change).")
     assert (names(tmp_path), (tmp_path / "summary.json").read_text()) == before
 
 

@@ -1,0 +1,183 @@
+"""The capturable update (``cudagraphs=True``): the same steps as the checked update, its non-finite check
+on the device, and cc-train with ``cudagraphs=true``. On the CPU the passes run uncaptured, which is the
+code a CUDA device captures."""
+
+import math
+import warnings
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import CudaGraphModule
+from torchrl.objectives import SoftUpdate
+
+from cc_torchrl.data import make_replay_buffer
+from cc_torchrl.objectives import DDPGLoss, PairSoftUpdate, SACLoss, SD3Loss, TD3Loss
+from cc_torchrl.trainers import UpdateStep
+from cc_torchrl.trainers.builders import build_optimizers
+from cc_torchrl.trainers.loop import train
+from cc_torchrl.trainers.update import NonFiniteError
+from tests.conftest import compose_config, tiny
+from tests.objectives.helpers import SPEC, critics, deterministic_actor, make_batch, stochastic_actor
+
+OPTIM = {"lr": 1e-3, "actor_lr": None, "critic_lr": None, "alpha_lr": None, "critic_weight_decay": 0.0}
+
+
+def make_loss(name):
+    if name == "ddpg":
+        return DDPGLoss(deterministic_actor(), critics(1)[0])
+    if name == "td3":
+        return TD3Loss(deterministic_actor(), critics(2), action_spec=SPEC)
+    if name == "sac":
+        return SACLoss(stochastic_actor(), critics(2), action_spec=SPEC)
+    return SD3Loss(deterministic_actor(), critics(1)[0], action_spec=SPEC, num_samples=4)
+
+
+def make_step(loss, **kwargs):
+    updater = (PairSoftUpdate if isinstance(loss, SD3Loss) else SoftUpdate)(loss, tau=0.1)
+    return UpdateStep(loss, build_optimizers(loss, OPTIM), updater, **kwargs)
+
+
+def filled_buffer(kind, batch):
+    rb = make_replay_buffer(kind, size=256, batch_size=16, seed=0)
+    rb.extend(batch)
+    return rb
+
+
+def states(step):
+    return step.loss.state_dict(), {k: opt.state_dict()["state"] for k, opt in step.optimizers.items()}
+
+
+CASES = [("ddpg", {}, "uniform"), ("td3", {"policy_delay": 2}, "prioritized"), ("sac", {}, "uniform"),
+         ("sac", {"max_grad_norm": 0.5}, "prioritized"), ("sd3", {"sequential": True}, "uniform")]
+
+
+@pytest.mark.parametrize("name, kwargs, replay", CASES, ids=[f"{n}-{r}-{'-'.join(k) or 'default'}"
+                                                               for n, k, r in CASES])
+def test_the_capturable_update_takes_the_same_steps_as_the_checked_one(name, kwargs, replay):
+    """Four updates from one seed: parameters, optimizer moments, metrics and priorities agree exactly."""
+    torch.manual_seed(0)
+    checked = make_step(make_loss(name), **kwargs)
+    capturable = make_step(make_loss(name), cudagraphs=True, **kwargs)
+    capturable.loss.load_state_dict(checked.loss.state_dict())
+    data = make_batch(128, seed=1)
+    runs = []
+    for step in (checked, capturable):
+        rb = filled_buffer(replay, data.clone())
+        torch.manual_seed(1)
+        metrics = [step(rb) for _ in range(4)]
+        step.check_finite()
+        priorities = [rb.sampler._sum_tree[i] for i in range(128)] if replay == "prioritized" else []
+        runs.append((states(step), metrics, priorities))
+    (params_a, optim_a), metrics_a, prio_a = runs[0]
+    (params_b, optim_b), metrics_b, prio_b = runs[1]
+    assert params_a.keys() == params_b.keys()
+    for key in params_a:
+        torch.testing.assert_close(params_a[key], params_b[key], rtol=0, atol=0, msg=key)
+    torch.testing.assert_close(optim_a, optim_b, rtol=0, atol=0)
+    for a, b in zip(metrics_a, metrics_b, strict=True):
+        assert a.keys() == b.keys()
+        torch.testing.assert_close(a.to_dict(), b.to_dict(), rtol=0, atol=0)
+    assert prio_a == prio_b
+    if name == "td3":
+        assert "loss_actor" in metrics_b[1].keys() and "loss_actor" not in metrics_b[0].keys()
+
+
+def test_a_nan_loss_is_skipped_on_the_device_and_reported_at_the_check():
+    step = make_step(make_loss("td3"), policy_delay=2, cudagraphs=True)
+    batch = make_batch(64, seed=1)
+    batch["next", "reward"][3] = math.nan
+    rb = filled_buffer("prioritized", batch)
+    rb.sample = lambda: batch[:16].clone()  # the NaN row is in every sample
+    params = {k: v.clone() for k, v in step.loss.state_dict().items()}
+    step(rb)  # no host synchronization, no error yet
+    now = step.loss.state_dict()  # (plus the value estimator, built on the first call)
+    for key, value in params.items():
+        assert torch.equal(now[key], value), f"{key} moved"
+    state = step.optimizers["critic"].state_dict()["state"]
+    assert all(float(s["step"]) == 0 and not s["exp_avg"].any() for s in state.values()), "the critic stepped"
+    assert all(math.isfinite(rb.sampler._sum_tree[i]) for i in range(64)), "a NaN reached the priorities"
+    with pytest.raises(NonFiniteError) as caught:
+        step.check_finite()
+    err = caught.value
+    assert (err.term, err.kind, err.value, err.update, err.since) == ("loss_qvalue", "loss", None, 1, 1)
+    assert str(err).startswith(
+        "non-finite loss_qvalue at update 1: the optimizers skipped every non-finite step and the run stopped; "
+        "no checkpoint had been written yet.")
+    step.check_finite()  # reported once: the record starts afresh
+
+
+def test_an_infinite_actor_gradient_is_skipped_while_the_critic_steps():
+    step = make_step(make_loss("td3"), policy_delay=1, cudagraphs=True)
+    rb = filled_buffer("uniform", make_batch(64, seed=1))
+    step(rb)
+    step.check_finite()  # a clean update passes the check
+    first = next(iter(step.loss.actor_network_params.values(True, True)))
+    hook = first.register_hook(lambda grad: grad * math.inf)
+    actor = step.loss.actor_network_params.detach().clone()
+    critic = step.loss.qvalue_network_params.detach().clone()
+    step(rb)
+    step(rb)
+    hook.remove()
+    assert (actor == step.loss.actor_network_params).all(), "the actor moved"
+    assert not (critic == step.loss.qvalue_network_params).all(), "the critic's finite updates were skipped"
+    with pytest.raises(NonFiniteError) as caught:
+        step.check_finite()
+    assert (caught.value.term, caught.value.kind, caught.value.since, caught.value.update) == (
+        "loss_actor", "gradient", 2, 3)
+    assert str(caught.value).startswith("non-finite gradient of loss_actor at updates 2-3: ")
+
+
+def test_cudagraphs_needs_fused_adam():
+    loss = make_loss("td3")
+    optimizers = {"critic": torch.optim.Adam(loss.qvalue_network_params.parameters()),
+                  "actor": torch.optim.Adam(loss.actor_network_params.parameters(), fused=True)}
+    with pytest.raises(ValueError) as caught:
+        UpdateStep(loss, optimizers, SoftUpdate(loss, tau=0.1), cudagraphs=True)
+    assert str(caught.value) == (
+        "UpdateStep: cudagraphs=True needs fused Adam optimizers (torch.optim.Adam(..., fused=True)), which skip a "
+        "non-finite step on the device; the 'critic' optimizer is Adam without fused=True.")
+
+
+def test_resumed_optimizers_stay_capturable():
+    step = make_step(make_loss("sac"))
+    rb = filled_buffer("uniform", make_batch(64, seed=1))
+    step(rb)
+    resumed = make_step(make_loss("sac"), cudagraphs=True)
+    resumed.load_state_dict(step.state_dict())  # saved by a run without cudagraphs
+    assert all(g["capturable"] for opt in resumed.optimizers.values() for g in opt.param_groups)
+    resumed(rb)
+    resumed.check_finite()
+
+
+def test_each_pass_is_what_cuda_graph_module_takes():
+    """A function of the batch returning a tensordict of the metrics: CudaGraphModule's tensordict mode (on the
+    CPU it passes the call through; on CUDA it replays the capture)."""
+    step = make_step(make_loss("sac"), cudagraphs=True)
+    rb = filled_buffer("prioritized", make_batch(64, seed=1))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # its note that this machine has no CUDA device
+        wrapped = CudaGraphModule(step._captured(None, True), in_keys=[], out_keys=[])
+    out = wrapped(rb.sample())
+    assert isinstance(out, TensorDict) and out.batch_size == torch.Size([])
+    assert {"loss_qvalue", "loss_actor", "loss_alpha", "td_error"} <= set(out.keys())
+    assert out["td_error"].shape == (16,) and all(v.ndim == 0 for k, v in out.items() if k != "td_error")
+
+
+def test_cc_train_with_cudagraphs(tmp_path):
+    summary = train(compose_config(tiny(["cudagraphs=true", "replay=prioritized"], "td3")), tmp_path)
+    assert summary["frames"] == 300 and math.isfinite(summary["eval_return_mean"])
+
+
+def test_cc_train_with_cudagraphs_stops_on_a_diverged_update(tmp_path):
+    """A learning rate of 1e30 sends the critics to Inf in the first updates; the check after the batch stops the
+    run, naming the frame and the last checkpoint."""
+    cfg = compose_config(tiny(["cudagraphs=true", "optim.lr=1e30", "checkpoint.every=100"], "td3"))
+    with pytest.raises(NonFiniteError) as caught:
+        train(cfg, tmp_path)
+    err = caught.value
+    assert err.term == "loss_qvalue" and err.frame == 150 and err.checkpoint is not None
+    assert err.checkpoint.endswith("frames_000000000100")
+    assert (err.since, err.update) == (1, 50)  # the batch's 50 updates, the first checked
+    assert str(err).startswith("non-finite loss_qvalue at frame 150 (updates 1-50): the optimizers skipped every "
+                               f"non-finite step and the run stopped; the last checkpoint, {err.checkpoint}, is intact.")
