@@ -2,6 +2,7 @@
 on the device, and cc-train with ``cudagraphs=true``. On the CPU the passes run uncaptured, which is the
 code a CUDA device captures."""
 
+import contextlib
 import math
 import warnings
 
@@ -81,6 +82,52 @@ def test_the_capturable_update_takes_the_same_steps_as_the_checked_one(name, kwa
     assert prio_a == prio_b
     if name == "td3":
         assert "loss_actor" in metrics_b[1].keys() and "loss_actor" not in metrics_b[0].keys()
+
+
+@contextlib.contextmanager
+def refusing_host_syncs():
+    """Every Python-level read of a tensor's value (``bool``, ``item``, ``float``, ...) raises: on CUDA each is a
+    host synchronization, which a capture cannot hold."""
+    names = ["__bool__", "item", "tolist", "__float__", "__int__", "__index__", "numpy"]
+    saved = {name: getattr(torch.Tensor, name) for name in names}
+
+    def refuse(name):
+        def read(self, *args, **kwargs):
+            raise AssertionError(f"a host synchronization: Tensor.{name}")
+        return read
+
+    try:
+        for name in names:
+            setattr(torch.Tensor, name, refuse(name))
+        yield
+    finally:
+        for name, method in saved.items():
+            setattr(torch.Tensor, name, method)
+
+
+SYNC_CASES = [("ddpg", {}, "uniform"), ("td3", {"policy_delay": 2}, "prioritized"), ("sac", {}, "prioritized"),
+              ("sac", {"max_grad_norm": 0.5}, "uniform"), ("sd3", {"sequential": True}, "uniform"),
+              ("sd3", {}, "prioritized")]
+
+
+@pytest.mark.parametrize("name, kwargs, replay", SYNC_CASES, ids=[f"{n}-{r}-{'-'.join(k) or 'default'}"
+                                                                    for n, k, r in SYNC_CASES])
+def test_the_passes_read_no_tensor_value_on_the_host(name, kwargs, replay):
+    """What a CUDA graph captures: every pass (critics; critics and actor; per pair for SD3's schedule) runs with
+    the value reads refused; the checked update, whose guard reads one per optimizer, trips the same check."""
+    step = make_step(make_loss(name), cudagraphs=True, **kwargs)
+    rb = filled_buffer(replay, make_batch(64, seed=1))
+    step(rb)
+    step(rb)  # the optimizers' states and the loss's caches exist, as after a capture's warm-up calls
+    for pair in (0, 1) if kwargs.get("sequential") else (None,):
+        for actor_step in (False, True):
+            batch = rb.sample()
+            with refusing_host_syncs():
+                step._captured(pair, actor_step)(batch)
+    checked = make_step(make_loss(name), **kwargs)
+    checked(rb)
+    with refusing_host_syncs(), pytest.raises(AssertionError, match="a host synchronization: Tensor.__bool__"):
+        checked._steps(rb.sample(), 0 if kwargs.get("sequential") else None, False)
 
 
 def test_a_nan_loss_is_skipped_on_the_device_and_reported_at_the_check():
