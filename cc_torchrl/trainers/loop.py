@@ -377,7 +377,11 @@ class Run:
                 self.ray_actors = [actor._ray_actor_id.hex() for actor in collector.remote_collectors]
             else:
                 env = self.env if cfg.collector.num_envs == 1 else make_copies()
-                collector = make_collector("sync", make_copies, self.policy, env=env, **kwargs)
+                # cudagraphs on CUDA: TorchRL captures the acting policy too (it reads no value on the host:
+                # tests), here only, where it shares the learner's weights in place
+                capture = bool(cfg.cudagraphs) and torch.device(self.device).type == "cuda"
+                collector = make_collector("sync", make_copies, self.policy, env=env, cudagraph_policy=capture,
+                                           **kwargs)
             collector.set_seed(cfg.seed + frames)
         except Exception as err:  # noqa: BLE001 - the environment's first reset runs here
             if self.ray:
@@ -461,6 +465,9 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     validate(cfg)
     check_logger(cfg.logger.name)
     device = resolve_device(cfg.device)
+    if cfg.cudagraphs and device.type != "cuda":
+        log.info("cudagraphs=true on %s: the update runs uncaptured (CUDA graphs need a CUDA device), with its "
+                 "non-finite check after each collector batch", device)
     check_env(cfg.env.name)
     total = total_frames_of(cfg)
     resume_from, saved = None, None

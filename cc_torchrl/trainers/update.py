@@ -174,7 +174,7 @@ class UpdateStep:
 
             self._value_loss, self._actor_loss = torch.compile(value_loss), torch.compile(actor_loss)
         self.cudagraphs = cudagraphs
-        #: warm-up calls of each captured pass before its capture (``torch.compile`` compiles in them)
+        #: the call of each pass that captures it on CUDA; the calls before run eagerly (and compile)
         self.graph_warmup = 5 if compile else 2
         self._graphs: dict[tuple[int | None, bool], object] = {}
         self._flags: dict[str, torch.Tensor] = {}  # term -> [loss non-finite, loss or gradient non-finite]

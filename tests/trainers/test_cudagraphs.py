@@ -1,6 +1,7 @@
-"""The capturable update (``cudagraphs=True``): the same steps as the checked update, its non-finite check
-on the device, and cc-train with ``cudagraphs=true``. On the CPU the passes run uncaptured, which is the
-code a CUDA device captures."""
+"""The capturable update (``cudagraphs=True``): the same steps as the checked update, no host reads in what a
+CUDA graph captures (the update's passes, the acting policies), its non-finite check on the device, and
+cc-train with ``cudagraphs=true``. On the CPU the passes run uncaptured, which is the code a CUDA device
+captures."""
 
 import contextlib
 import math
@@ -10,12 +11,14 @@ import pytest
 import torch
 from tensordict import TensorDict
 from tensordict.nn import CudaGraphModule
+from torchrl.envs.utils import ExplorationType, set_exploration_type
 from torchrl.objectives import SoftUpdate
 
 from cc_torchrl.data import make_replay_buffer
+from cc_torchrl.envs import make_env
 from cc_torchrl.objectives import DDPGLoss, PairSoftUpdate, SACLoss, SD3Loss, TD3Loss
 from cc_torchrl.trainers import UpdateStep
-from cc_torchrl.trainers.builders import build_optimizers
+from cc_torchrl.trainers.builders import build_loss, build_optimizers, build_policy
 from cc_torchrl.trainers.loop import train
 from cc_torchrl.trainers.update import NonFiniteError
 from tests.conftest import compose_config, tiny
@@ -128,6 +131,26 @@ def test_the_passes_read_no_tensor_value_on_the_host(name, kwargs, replay):
     checked(rb)
     with refusing_host_syncs(), pytest.raises(AssertionError, match="a host synchronization: Tensor.__bool__"):
         checked._steps(rb.sample(), 0 if kwargs.get("sequential") else None, False)
+
+
+POLICIES = [("ddpg", []), ("ddpg", ["loss.exploration=ou"]), ("td3", []), ("sac", []), ("sd3", [])]
+
+
+@pytest.mark.parametrize("name, overrides", POLICIES, ids=["ddpg", "ddpg-ou", "td3", "sac", "sd3"])
+def test_the_acting_policies_read_no_tensor_value_on_the_host(name, overrides):
+    """With cudagraphs on CUDA the sync collector has TorchRL capture the acting policy as well (exploring and
+    deterministic; OU with its episode-start flag)."""
+    cfg = compose_config(tiny(overrides, name))
+    env = make_env(cfg.env.name, seed=0)
+    policy = build_policy(build_loss(cfg.loss, cfg.network, env, env_name=cfg.env.name), cfg.loss, env)
+    td = env.reset()
+    td["is_init"] = torch.ones(1, dtype=torch.bool)  # what the InitTracker writes for OU
+    for mode in (ExplorationType.RANDOM, ExplorationType.DETERMINISTIC):
+        with set_exploration_type(mode):
+            policy(td.clone())  # built and warm, as before a capture
+            with refusing_host_syncs():
+                out = policy(td.clone())
+        assert out["action"].shape == env.action_spec.shape
 
 
 def test_a_nan_loss_is_skipped_on_the_device_and_reported_at_the_check():
