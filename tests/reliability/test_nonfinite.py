@@ -6,35 +6,15 @@ import math
 
 import pytest
 import torch
-from torchrl.objectives import SoftUpdate
 
 from cc_torchrl.data import make_replay_buffer
-from cc_torchrl.objectives import DDPGLoss, PairSoftUpdate, SACLoss, SD3Loss, TD3Loss
-from cc_torchrl.trainers import UpdateStep
-from cc_torchrl.trainers.builders import build_optimizers
 from cc_torchrl.trainers.checkpoint import CHECKPOINT_DIR, load_checkpoint
 from cc_torchrl.trainers.update import NonFiniteError
 from tests.conftest import tiny
-from tests.objectives.helpers import SPEC, critics, deterministic_actor, make_batch, stochastic_actor
+from tests.objectives.helpers import make_batch
 from tests.reliability.envs import NAN_OBSERVATION, NAN_REWARD
 from tests.reliability.helpers import run_cc_train
-
-OPTIM = {"lr": 1e-3, "actor_lr": None, "critic_lr": None, "alpha_lr": None, "critic_weight_decay": 0.0}
-
-
-def make_loss(name):
-    if name == "ddpg":
-        return DDPGLoss(deterministic_actor(), critics(1)[0])
-    if name == "td3":
-        return TD3Loss(deterministic_actor(), critics(2), action_spec=SPEC)
-    if name == "sac":
-        return SACLoss(stochastic_actor(), critics(2), action_spec=SPEC)
-    return SD3Loss(deterministic_actor(), critics(1)[0], action_spec=SPEC, num_samples=4)
-
-
-def make_step(loss, **kwargs):
-    updater = (PairSoftUpdate if isinstance(loss, SD3Loss) else SoftUpdate)(loss, tau=0.1)
-    return UpdateStep(loss, build_optimizers(loss, OPTIM), updater, **kwargs)
+from tests.trainers.helpers import make_loss, make_step
 
 
 def snapshot(step):
