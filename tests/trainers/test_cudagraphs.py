@@ -136,6 +136,26 @@ def test_the_acting_policies_read_no_tensor_value_on_the_host(name, overrides):
         assert out["action"].shape == env.action_spec.shape
 
 
+def test_compiled_losses_in_the_capturable_update():
+    """compile=true with cudagraphs=true: the compiled losses inside the capturable passes take the steps the
+    compiled losses take in the checked update."""
+    torch.manual_seed(0)
+    steps = [make_step(make_loss("sac"), compile=True, cudagraphs=flag) for flag in (False, True)]
+    steps[1].loss.load_state_dict(steps[0].loss.state_dict())
+    assert steps[1].graph_warmup == 5  # the capture waits for the compilation
+    params = []
+    for step in steps:
+        rb = filled_buffer("uniform", make_batch(64, seed=1))
+        torch.manual_seed(1)
+        with torch._inductor.config.patch(fallback_random=True):
+            for _ in range(3):
+                step(rb)
+        step.check_finite()
+        params.append(step.loss.state_dict())
+    for key in params[0]:
+        torch.testing.assert_close(params[0][key], params[1][key], rtol=0, atol=0, msg=key)
+
+
 def test_a_nan_loss_is_skipped_on_the_device_and_reported_at_the_check():
     step = make_step(make_loss("td3"), policy_delay=2, cudagraphs=True)
     batch = make_batch(64, seed=1)
