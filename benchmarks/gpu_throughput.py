@@ -39,10 +39,11 @@ MODES = {"eager": (False, False), "compile": (True, False), "cudagraphs": (False
 def command(algo: str, device: str, mode: str, frames: int, warmup: int, run_dir: Path) -> list[str]:
     compile, cudagraphs = MODES[mode]
     return [sys.executable, "-m", "cc_torchrl.train", f"loss={algo}", "env=halfcheetah", f"device={device}",
-            f"compile={str(compile).lower()}", f"cudagraphs={str(cudagraphs).lower()}", f"collector.total_frames={frames}",
-            f"collector.init_random_frames={warmup}", "network.hidden_sizes=[256,256]", "optim.batch_size=256",
-            "optim.utd_ratio=1", "eval.episodes=0", "checkpoint.every=0", "checkpoint.final=false", "logger=csv",
-            "logger.every=500", "health.enabled=false", f"hydra.run.dir={run_dir}"]
+            f"compile={str(compile).lower()}", f"cudagraphs={str(cudagraphs).lower()}",
+            f"collector.total_frames={frames}", f"collector.init_random_frames={warmup}",
+            "network.hidden_sizes=[256,256]", "optim.batch_size=256", "optim.utd_ratio=1", "eval.episodes=0",
+            "checkpoint.every=0", "checkpoint.final=false", "logger=csv", "logger.every=500", "health.enabled=false",
+            f"hydra.run.dir={run_dir}"]
 
 
 def markdown(rows: list[dict], device_name: str) -> str:

@@ -252,5 +252,6 @@ def test_cc_train_with_cudagraphs_stops_on_a_diverged_update(tmp_path):
     assert err.term == "loss_qvalue" and err.frame == 150 and err.checkpoint is not None
     assert err.checkpoint.endswith("frames_000000000100")
     assert (err.since, err.update) == (1, 50)  # the batch's 50 updates, the first checked
-    assert str(err).startswith("non-finite loss_qvalue at frame 150 (updates 1-50): the optimizers skipped every "
-                               f"non-finite step and the run stopped; the last checkpoint, {err.checkpoint}, is intact.")
+    assert str(err).startswith(
+        "non-finite loss_qvalue at frame 150 (updates 1-50): the optimizers skipped every non-finite step and the "
+        f"run stopped; the last checkpoint, {err.checkpoint}, is intact.")
