@@ -10,7 +10,10 @@ published H100 figures for the same work: plain eager PyTorch SAC 127 and TD3 27
 ``torch.compile`` with CUDA graphs 725 and 936.
 
 Refuses to run without a CUDA device (``--device cpu`` runs the same script on the CPU, to check
-it). Run from the repository root::
+it). On the device, ``python -m pytest tests/trainers/test_cudagraphs.py -k on_cuda`` first checks
+the captures themselves (captured steps equal to the checked ones, a NaN skipped in a replay,
+cc-train with ``cudagraphs=true``); those tests are skipped where there is no CUDA device. Run from
+the repository root::
 
     python -m benchmarks.gpu_throughput --markdown benchmarks/results/gpu_throughput.md
     python -m benchmarks.gpu_throughput --algos td3 --frames 10000 --warmup 2000

@@ -16,12 +16,13 @@ from torchrl.objectives import SoftUpdate
 
 from cc_torchrl.data import make_replay_buffer
 from cc_torchrl.envs import make_env
+from cc_torchrl.objectives import TD3Loss
 from cc_torchrl.trainers import UpdateStep
 from cc_torchrl.trainers.builders import build_loss, build_policy
 from cc_torchrl.trainers.loop import train
 from cc_torchrl.trainers.update import NonFiniteError
 from tests.conftest import compose_config, tiny
-from tests.objectives.helpers import make_batch
+from tests.objectives.helpers import SPEC, critics, deterministic_actor, make_batch
 from tests.trainers.helpers import make_loss, make_step
 
 
@@ -255,3 +256,72 @@ def test_cc_train_with_cudagraphs_stops_on_a_diverged_update(tmp_path):
     assert str(err).startswith(
         "non-finite loss_qvalue at frame 150 (updates 1-50): the optimizers skipped every non-finite step and the "
         f"run stopped; the last checkpoint, {err.checkpoint}, is intact.")
+
+
+# -- on a CUDA device: the captures themselves (skipped on machines without one) ----------------------------------
+
+needs_cuda = pytest.mark.skipif(not torch.cuda.is_available(), reason="CUDA graphs need a CUDA device")
+
+
+def cuda_buffer(kind, batch):
+    rb = make_replay_buffer(kind, size=256, batch_size=16, seed=0, device="cuda")
+    rb.extend(batch.to("cuda"))
+    return rb
+
+
+def deterministic_loss(name):
+    """DDPG, or TD3 without smoothing noise: updates that draw no random numbers, so that the comparison does not
+    depend on how a graph draws them."""
+    if name == "ddpg":
+        return make_loss("ddpg")
+    return TD3Loss(deterministic_actor(), critics(2), action_spec=SPEC, policy_noise=0.0)
+
+
+@needs_cuda
+@pytest.mark.parametrize("name, kwargs, replay", [("ddpg", {}, "uniform"), ("td3", {"policy_delay": 2}, "prioritized")])
+def test_on_cuda_the_captured_passes_take_the_checked_steps(name, kwargs, replay):
+    checked = make_step(deterministic_loss(name).to("cuda"), **kwargs)
+    captured = make_step(deterministic_loss(name).to("cuda"), cudagraphs=True, **kwargs)
+    captured.loss.load_state_dict(checked.loss.state_dict())
+    data = make_batch(128, seed=1)
+    priorities = []
+    for step in (checked, captured):
+        rb = cuda_buffer(replay, data.clone())
+        torch.manual_seed(1)
+        for _ in range(6):  # each pass: one eager call, the capture, then replays
+            step(rb)
+        step.check_finite()
+        priorities.append([rb.sampler._sum_tree[i] for i in range(128)] if replay == "prioritized" else [])
+    assert all(isinstance(g, CudaGraphModule) and hasattr(g, "graph") for g in captured._graphs.values())
+    assert len(captured._graphs) == (2 if kwargs.get("policy_delay") == 2 else 1)
+    for key, value in checked.loss.state_dict().items():
+        torch.testing.assert_close(captured.loss.state_dict()[key], value, rtol=1e-5, atol=1e-6, msg=key)
+    torch.testing.assert_close(priorities[0], priorities[1], rtol=1e-5, atol=1e-6)
+
+
+@needs_cuda
+def test_on_cuda_a_replayed_nan_step_is_skipped():
+    step = make_step(make_loss("td3").to("cuda"), policy_delay=2, cudagraphs=True)
+    clean = cuda_buffer("uniform", make_batch(64, seed=1))
+    for _ in range(4):
+        step(clean)  # each of the two passes: the eager call and the capture
+    step.check_finite()
+    batch = make_batch(64, seed=1).to("cuda")
+    batch["next", "reward"][3] = math.nan
+    poisoned = cuda_buffer("uniform", batch)
+    poisoned.sample = lambda: batch[:16].clone()  # the NaN row in every sample
+    before = {k: v.clone() for k, v in step.loss.state_dict().items()}
+    step(poisoned)  # a replay of the critics' pass: no actor step, no target update
+    for key, value in before.items():
+        assert torch.equal(step.loss.state_dict()[key], value), f"{key} moved"
+    with pytest.raises(NonFiniteError) as caught:
+        step.check_finite()
+    assert (caught.value.term, caught.value.kind, caught.value.since, caught.value.update) == (
+        "loss_qvalue", "loss", 5, 5)
+
+
+@needs_cuda
+@pytest.mark.parametrize("name", ["td3", "sac", "sd3"])
+def test_on_cuda_cc_train_with_cudagraphs(tmp_path, name):
+    summary = train(compose_config(tiny(["device=cuda", "cudagraphs=true"], name)), tmp_path)
+    assert summary["frames"] == 300 and math.isfinite(summary["eval_return_mean"])
