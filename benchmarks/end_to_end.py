@@ -18,7 +18,10 @@ figure is the median over rounds. The settings:
 Besides the whole-process rate (start-up and the warm-up's random frames included), each cc-train
 run's *learning-phase* rate is read from its own log (``train/fps`` rows after the warm-up), and
 the pipeline's *update-only* rate -- the same ``UpdateStep`` sampling the same replay buffer, no
-environment -- is timed in this process, so the share of time spent outside the update is visible.
+environment -- is timed in this process, so the share of time spent outside the update is visible;
+so is SB3's (its own ``model.train`` over a buffer of random frames), alternating with it: with one
+update per frame the update takes most of both contenders' frames, so the update-only ratio is
+about as high as the learning phase's can go.
 
 Needs ``pip install stable-baselines3`` (the ``bench`` extra). Run from the repository root::
 
@@ -114,8 +117,8 @@ def cc_command(algo: str, setting: str, frames: int, warmup: int, run_dir: Path)
             *SETTINGS[setting][0], f"hydra.run.dir={run_dir}"]
 
 
-def update_only_rate(algo: str, seconds: float) -> float:
-    """Updates/s of the pipeline's own update step on HalfCheetah's shapes, sampling a filled replay buffer."""
+def _our_updates(algo: str):
+    """The pipeline's own update step on HalfCheetah's shapes, over a filled replay buffer: ``n -> None``."""
     from hydra import compose, initialize_config_module
 
     from cc_torchrl.algorithms import spec_named
@@ -139,13 +142,53 @@ def update_only_rate(algo: str, seconds: float) -> float:
     buffer = make_replay_buffer("uniform", size=10_000, batch_size=256, seed=0)
     data = env.rollout(10_000, break_when_any_done=False)
     buffer.extend(data.select(*loss.in_keys, ("next", "done"), ("next", "truncated"), strict=False))
-    for _ in range(20):
-        step(buffer)
-    n, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        step(buffer)
-        n += 1
-    return n / (time.perf_counter() - start)
+
+    def updates(n: int) -> None:
+        for _ in range(n):
+            step(buffer)
+
+    return updates
+
+
+def _sb3_updates(algo: str):
+    """Stable-Baselines3's own gradient steps (``model.train``: sampling, losses, optimizers, policy delay,
+    targets) at the same settings, over a buffer of 10,000 random frames: ``n -> None``."""
+    import numpy as np
+    from stable_baselines3 import SAC, TD3
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    env = make_vec_env("HalfCheetah-v5", n_envs=1, seed=0)
+    common = dict(learning_starts=10_000, batch_size=256, device="cpu", policy_kwargs=dict(net_arch=[256, 256]),
+                  seed=0, verbose=0)
+    model = (SAC("MlpPolicy", env, **common) if algo == "sac" else
+             TD3("MlpPolicy", env, action_noise=NormalActionNoise(np.zeros(6), 0.1 * np.ones(6)), **common))
+    model.learn(10_000)  # the warm-up's random frames only: fills the buffer, sets up the logger
+
+    def updates(n: int) -> None:
+        model.train(gradient_steps=n, batch_size=256)
+
+    return updates
+
+
+def update_only_rates(algo: str, seconds: float) -> tuple[float, float]:
+    """Updates/s of the pipeline's update step and of SB3's ``train``, no environment, alternating in this process.
+
+    Each contender runs about ``seconds / 5`` seconds per round, five rounds; the medians are returned. Their
+    ratio is the ceiling of the learning phase's ratio, where both spend most of a frame in the update.
+    """
+    contenders = (_our_updates(algo), _sb3_updates(algo))
+    for updates in contenders:
+        updates(20)
+    rates: tuple[list[float], list[float]] = ([], [])
+    for _ in range(5):
+        for updates, out in zip(contenders, rates, strict=True):
+            n, start = 0, time.perf_counter()
+            while time.perf_counter() - start < seconds / 5:
+                updates(10)
+                n += 10
+            out.append(n / (time.perf_counter() - start))
+    return statistics.median(rates[0]), statistics.median(rates[1])
 
 
 def markdown(rows: list[dict], rounds: int) -> str:
@@ -158,8 +201,8 @@ def markdown(rows: list[dict], rounds: int) -> str:
         "",
         "| algo | setting | frames | cc_torchrl frames/s | Stable-Baselines3 frames/s | ratio | target | "
         "cc_torchrl learning-phase frames/s | SB3 learning-phase frames/s | update-only updates/s | "
-        "learning phase / update-only |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "learning phase / update-only | SB3 update-only updates/s | update-only ratio |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for row in rows:
         target = TARGETS.get(row["setting"])
@@ -169,7 +212,8 @@ def markdown(rows: list[dict], rounds: int) -> str:
             f"| {row['algo'].upper()} | {row['setting']} | {row['frames']} ({row['warmup']} warm-up) | "
             f"{row['cc_fps']:.1f} | {row['sb3_fps']:.1f} | {row['ratio']:.2f}x | "
             f"{f'{target}x' if target else '–'} | {row['learning_fps']:.1f} | {row['sb3_learning_fps']:.1f} | "
-            f"{row['update_only']:.1f} | {share:.0%}{share_target} |")
+            f"{row['update_only']:.1f} | {share:.0%}{share_target} | {row['sb3_update_only']:.1f} | "
+            f"{row['update_only'] / row['sb3_update_only']:.2f}x |")
     return "\n".join(lines) + "\n"
 
 
@@ -181,13 +225,14 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=4000)
     parser.add_argument("--warmup", type=int, default=1000)
     parser.add_argument("--rounds", type=int, default=2)
-    parser.add_argument("--update-seconds", type=float, default=5.0, help="how long to time the update-only rate")
+    parser.add_argument("--update-seconds", type=float, default=5.0,
+                        help="how long to time each contender's update-only rate")
     parser.add_argument("--json", default=None)
     parser.add_argument("--markdown", default=None, help="also write the table here")
     args = parser.parse_args()
     rows = []
     for algo in args.algos:
-        update_only = update_only_rate(algo, args.update_seconds)
+        update_only, sb3_update_only = update_only_rates(algo, args.update_seconds)
         sb3_runs: dict[int, list[tuple[float, float]]] = {}
         with tempfile.TemporaryDirectory() as tmp:
             for setting in args.settings:
@@ -211,11 +256,12 @@ def main() -> None:
                     "learning_fps": statistics.median(learning),
                     "sb3_learning_fps": statistics.median(s[1] for s in sb3),
                     "update_only": update_only,
+                    "sb3_update_only": sb3_update_only,
                 }
                 rows.append(row)
                 print(f"{algo:<4} {setting:<10} cc_torchrl {row['cc_fps']:.1f}/s  SB3 {row['sb3_fps']:.1f}/s  "
                       f"ratio {row['ratio']:.2f}x  learning phase {row['learning_fps']:.1f}/s  "
-                      f"update-only {update_only:.1f}/s", flush=True)
+                      f"update-only {update_only:.1f}/s (SB3 {sb3_update_only:.1f}/s)", flush=True)
     _report.write_results(args.json, rows, args.markdown, lambda: markdown(rows, args.rounds))
 
 
