@@ -36,6 +36,20 @@ def states(step):
     return step.loss.state_dict(), {k: opt.state_dict()["state"] for k, opt in step.optimizers.items()}
 
 
+def side_by_side(steps, replay, updates, buffer=filled_buffer):
+    """Each step's ``updates`` over the same transitions from the same seed: its states, metrics and priorities."""
+    data = make_batch(128, seed=1)
+    runs = []
+    for step in steps:
+        rb = buffer(replay, data.clone())
+        torch.manual_seed(1)
+        metrics = [step(rb) for _ in range(updates)]
+        step.check_finite()
+        priorities = [rb.sampler._sum_tree[i] for i in range(128)] if replay == "prioritized" else []
+        runs.append((states(step), metrics, priorities))
+    return runs
+
+
 CASES = [("ddpg", {}, "uniform"), ("td3", {"policy_delay": 2}, "prioritized"), ("sac", {}, "uniform"),
          ("sac", {"max_grad_norm": 0.5}, "prioritized"), ("sd3", {"sequential": True}, "uniform")]
 
@@ -48,17 +62,8 @@ def test_the_capturable_update_takes_the_same_steps_as_the_checked_one(name, kwa
     checked = make_step(make_loss(name), **kwargs)
     capturable = make_step(make_loss(name), cudagraphs=True, **kwargs)
     capturable.loss.load_state_dict(checked.loss.state_dict())
-    data = make_batch(128, seed=1)
-    runs = []
-    for step in (checked, capturable):
-        rb = filled_buffer(replay, data.clone())
-        torch.manual_seed(1)
-        metrics = [step(rb) for _ in range(4)]
-        step.check_finite()
-        priorities = [rb.sampler._sum_tree[i] for i in range(128)] if replay == "prioritized" else []
-        runs.append((states(step), metrics, priorities))
-    (params_a, optim_a), metrics_a, prio_a = runs[0]
-    (params_b, optim_b), metrics_b, prio_b = runs[1]
+    ((params_a, optim_a), metrics_a, prio_a), ((params_b, optim_b), metrics_b, prio_b) = side_by_side(
+        (checked, capturable), replay, 4)
     assert params_a.keys() == params_b.keys()
     for key in params_a:
         torch.testing.assert_close(params_a[key], params_b[key], rtol=0, atol=0, msg=key)
@@ -283,20 +288,13 @@ def test_on_cuda_the_captured_passes_take_the_checked_steps(name, kwargs, replay
     checked = make_step(deterministic_loss(name).to("cuda"), **kwargs)
     captured = make_step(deterministic_loss(name).to("cuda"), cudagraphs=True, **kwargs)
     captured.loss.load_state_dict(checked.loss.state_dict())
-    data = make_batch(128, seed=1)
-    priorities = []
-    for step in (checked, captured):
-        rb = cuda_buffer(replay, data.clone())
-        torch.manual_seed(1)
-        for _ in range(6):  # each pass: one eager call, the capture, then replays
-            step(rb)
-        step.check_finite()
-        priorities.append([rb.sampler._sum_tree[i] for i in range(128)] if replay == "prioritized" else [])
+    # six updates: each pass's eager call, its capture, then replays
+    ((params_a, _), _, prio_a), ((params_b, _), _, prio_b) = side_by_side((checked, captured), replay, 6, cuda_buffer)
     assert all(isinstance(g, CudaGraphModule) and hasattr(g, "graph") for g in captured._graphs.values())
     assert len(captured._graphs) == (2 if kwargs.get("policy_delay") == 2 else 1)
-    for key, value in checked.loss.state_dict().items():
-        torch.testing.assert_close(captured.loss.state_dict()[key], value, rtol=1e-5, atol=1e-6, msg=key)
-    torch.testing.assert_close(priorities[0], priorities[1], rtol=1e-5, atol=1e-6)
+    for key, value in params_a.items():
+        torch.testing.assert_close(params_b[key], value, rtol=1e-5, atol=1e-6, msg=key)
+    torch.testing.assert_close(prio_a, prio_b, rtol=1e-5, atol=1e-6)
 
 
 @needs_cuda
