@@ -243,9 +243,12 @@ def test_each_pass_is_what_cuda_graph_module_takes():
     assert out["td_error"].shape == (16,) and all(v.ndim == 0 for k, v in out.items() if k != "td_error")
 
 
-def test_cc_train_with_cudagraphs(tmp_path):
-    summary = train(compose_config(tiny(["cudagraphs=true", "replay=prioritized"], "td3")), tmp_path)
+def test_cc_train_with_cudagraphs(tmp_path, caplog):
+    with caplog.at_level("INFO", logger="cc_torchrl"):
+        summary = train(compose_config(tiny(["cudagraphs=true", "replay=prioritized"], "td3")), tmp_path)
     assert summary["frames"] == 300 and math.isfinite(summary["eval_return_mean"])
+    assert ("cudagraphs=true on cpu: the update runs uncaptured (CUDA graphs need a CUDA device), with its "
+            "non-finite check after each collector batch") in caplog.messages
 
 
 def test_cc_train_with_cudagraphs_stops_on_a_diverged_update(tmp_path):
