@@ -1,0 +1,14 @@
+"""What ``pip install .`` ships: every package of the source tree (a wheel holds only the packages that
+pyproject.toml lists)."""
+
+import tomllib
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_every_subpackage_is_listed_in_pyproject():
+    listed = set(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
+    found = {".".join(init.parent.relative_to(REPO).parts) for init in (REPO / "cc_torchrl").rglob("__init__.py")}
+    assert found - listed == set(), f"packages missing from pyproject.toml's [tool.setuptools] packages: {found - listed}"
+    assert listed - found == {"cc_torchrl.conf"}  # the configs, shipped from conf/ as cc_torchrl.conf
