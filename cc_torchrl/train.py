@@ -354,6 +354,7 @@ def run(cfg: DictConfig) -> float:
     from cc_torchrl.trainers.faults import EnvCrashError, NonFiniteDataError, OutputError, WorkerDiedError
     from cc_torchrl.trainers.loop import TrainingInterrupted, train
     from cc_torchrl.trainers.update import NonFiniteError
+    from cc_torchrl.trainers.timing import shares_text
 
     codes = {ConfigError: EXIT_USER_ERROR, EnvError: EXIT_USER_ERROR, NonFiniteError: EXIT_NON_FINITE,
              NonFiniteDataError: EXIT_NON_FINITE, EnvCrashError: EXIT_ENV_CRASH, WorkerDiedError: EXIT_ENV_CRASH,
@@ -389,9 +390,10 @@ def run(cfg: DictConfig) -> float:
         sys.exit(code)
     record.commit()
     log.info(
-        "done: %d frames in %.0f s, evaluation return %.1f; results in %s",
+        "done: %d frames in %.0f s (%s), evaluation return %.1f; results in %s",
         summary["frames"],
         summary["wall_time_s"],
+        shares_text(summary["phase_seconds"], summary["wall_time_s"]),
         summary["eval_return_mean"],
         run_dir,
     )

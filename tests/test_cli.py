@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -65,7 +66,8 @@ def test_worker_collectors_and_a_clean_console(tmp_path, collector):
         assert chatter not in console, chatter
     assert "\x1b[" not in (run_dir / "train.log").read_text()
     assert not (tmp_path / "MUJOCO_LOG.TXT").exists()
-    assert result.stdout.splitlines()[-1].split(" - ", 1)[1].startswith("done: 200 frames in ")
+    done = result.stdout.splitlines()[-1].split(" - ", 1)[1]
+    assert re.match(r"done: 200 frames in \d+ s \((\w+ \d+%, )+other \d+%\), evaluation return ", done), done
     assert sum(" fps " in line for line in result.stdout.splitlines()) >= 1
 
 

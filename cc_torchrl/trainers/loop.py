@@ -138,18 +138,22 @@ class Run:
         """Train to the budget; returns the summary (also written to ``summary.json``)."""
         self.collector = self._make_collector()
         self.watch = WorkerWatch(getattr(self.collector, "procs", ()) if self.multi else ())
-        self.state.started = time.perf_counter()  # this segment's wall time counts from here
+        self.state.start_segment()  # this segment's wall time, and its steps' seconds, count from here
+        clock = self.state.clock
         batches = iter(self.collector)
         progress = Progress(self.total, self.state.frames)
         dead_workers = False
         with StopSignals() as self.stop, (self.watch if self.multi else contextlib.nullcontext()):
             try:
                 while self.state.frames < self.total:
-                    batch = self.collect(batches)
+                    with clock("collect"):
+                        batch = self.collect(batches)
                     if batch is None:
                         break
-                    self.store(batch)
-                    self.update_networks(batch.numel())
+                    with clock("store"):
+                        self.store(batch)
+                    with clock("update"):
+                        self.update_networks(batch.numel())
                     self.report()
                     if self.stop.signum is not None:
                         break
@@ -237,11 +241,17 @@ class Run:
             self.unsynced = 0
 
     def report(self) -> None:
-        """Every ``logger.every`` frames: the training metrics, the health checks, frames/s."""
+        """Every ``logger.every`` frames: the training metrics, the health checks, frames/s, and each step's
+        share of the wall time since the last report."""
         if self.state.frames < self.next_log or not self.window:
             return
+        with self.state.clock("report"):
+            self._report()
+
+    def _report(self) -> None:
         state, window = self.state, self.window
         flags = state.monitor.check(window, state.frames) if self.cfg.health.enabled else {}
+        shares = state.clock.window_shares()
         if self.logger is not None:
             with writing("the logs", self.last_ckpt):
                 for key in window[-1].keys():
@@ -251,12 +261,20 @@ class Run:
                     self.logger.log_scalar(key, value, step=state.frames)
                 fps = (state.frames - state.resumed_from) / (time.perf_counter() - state.started)
                 self.logger.log_scalar("train/fps", fps, step=state.frames)
+                for phase, share in shares.items():
+                    self.logger.log_scalar(f"time/{phase}_share", share, step=state.frames)
         window.clear()
         self.next_log = state.frames + self.cfg.logger.every
 
     def evaluate_when_due(self) -> None:
         if self.state.frames < self.next_eval:
             return
+        with self.state.clock("evaluate"):
+            self._evaluate_guarded()
+        self.next_eval = (self.state.frames // self.cfg.eval.every + 1) * self.cfg.eval.every
+
+    def _evaluate_guarded(self) -> None:
+        """An evaluation; an environment that raises ends the run, after a checkpoint."""
         try:
             self.evaluate()
         except OutputError:
@@ -267,7 +285,6 @@ class Run:
                 raise
             path, now = self.emergency_checkpoint()
             raise EnvCrashError(self.cfg.env.name, f"{call} (evaluation)", err, self.state.frames, path, now) from err
-        self.next_eval = (self.state.frames // self.cfg.eval.every + 1) * self.cfg.eval.every
 
     def evaluate(self) -> None:
         """``eval.episodes`` deterministic episodes; their mean and spread join the curve and the logs."""
@@ -282,7 +299,8 @@ class Run:
 
     def checkpoint_when_due(self) -> None:
         if self.state.frames >= self.next_ckpt:
-            self.checkpoint()
+            with self.state.clock("checkpoint"):
+                self.checkpoint()
             self.next_ckpt = (self.state.frames // self.cfg.checkpoint.every + 1) * self.cfg.checkpoint.every
 
     def checkpoint(self) -> str:

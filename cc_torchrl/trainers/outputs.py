@@ -120,6 +120,15 @@ def writing(what: str, last_ckpt: dict):
 
 
 def segment_summary(segments: list[dict]) -> dict:
+    """The run's wall time, frames/s and seconds of each step of the loop, summed over its segments.
+
+    A segment from a checkpoint written before the steps were timed adds its wall time only.
+    """
     wall = sum(s["wall_time_s"] for s in segments)
     frames = sum(s["to_frames"] - s["from_frames"] for s in segments)
-    return {"wall_time_s": round(wall, 3), "fps": round(frames / wall, 2) if wall > 0 else None}
+    phases: dict[str, float] = {}
+    for segment in segments:
+        for phase, seconds in segment.get("phase_seconds", {}).items():
+            phases[phase] = phases.get(phase, 0.0) + seconds
+    return {"wall_time_s": round(wall, 3), "fps": round(frames / wall, 2) if wall > 0 else None,
+            "phase_seconds": {phase: round(seconds, 3) for phase, seconds in phases.items()}}

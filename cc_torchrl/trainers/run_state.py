@@ -7,6 +7,8 @@ from dataclasses import dataclass, field
 
 import torch
 
+from cc_torchrl.trainers.timing import PhaseClock
+
 __all__ = ["RunState"]
 
 
@@ -31,6 +33,8 @@ class RunState:
         credit: updates owed to the frames collected (``optim.utd_ratio`` per frame).
         curve: ``(frames, mean return, std)`` of every evaluation.
         segments: frames and wall time of each earlier process of the run.
+        clock: the seconds of each step of the loop in this process
+            (:class:`~cc_torchrl.trainers.timing.PhaseClock`).
     """
 
     config: dict
@@ -44,6 +48,11 @@ class RunState:
     curve: list = field(default_factory=list)
     segments: list = field(default_factory=list)
     started: float = field(default_factory=time.perf_counter)
+    clock: PhaseClock = field(default_factory=PhaseClock)
+
+    def start_segment(self) -> None:
+        """This process's segment starts now: its wall time and its steps' seconds count from here."""
+        self.started, self.clock = time.perf_counter(), PhaseClock()
 
     @property
     def updates(self) -> int:
@@ -51,10 +60,12 @@ class RunState:
         return self.update.num_updates
 
     def segment(self) -> dict:
-        """This process's segment of the run: the frames it collected, its wall time and frames/s."""
+        """This process's segment of the run: the frames it collected, its wall time, frames/s and the
+        seconds of each step of the loop."""
         wall = time.perf_counter() - self.started
         return {"from_frames": self.resumed_from, "to_frames": self.frames, "wall_time_s": round(wall, 3),
-                "fps": round((self.frames - self.resumed_from) / wall, 2) if wall > 0 else None}
+                "fps": round((self.frames - self.resumed_from) / wall, 2) if wall > 0 else None,
+                "phase_seconds": {phase: round(value, 3) for phase, value in self.clock.seconds.items()}}
 
     def state_dict(self) -> dict:
         """Everything to continue the run from here (the replay buffer aside)."""
@@ -88,4 +99,4 @@ class RunState:
         self.segments = [dict(s) for s in state.get("segments", [])]
         if "health" in state:
             self.monitor.load_state_dict(state["health"])
-        self.started = time.perf_counter()
+        self.start_segment()

@@ -10,7 +10,7 @@ from cc_torchrl.trainers.loop import ConfigError, train
 from tests.conftest import compose_config, tiny
 
 SUMMARY_KEYS = {"frames", "wall_time_s", "fps", "eval_return_mean", "eval_return_std", "best_eval_return",
-                "resumed_from_frames", "segments", "seed", "seeds", "health_warnings", "loss", "env"}
+                "resumed_from_frames", "segments", "seed", "seeds", "health_warnings", "loss", "env", "phase_seconds"}
 
 
 def check_run(run_dir, loss, frames=300, resumed_from=0):
@@ -23,6 +23,10 @@ def check_run(run_dir, loss, frames=300, resumed_from=0):
     assert summary["best_eval_return"] >= summary["eval_return_mean"]
     assert (run_dir / "learning_curve.png").stat().st_size > 1000
     assert any((run_dir / "logs").rglob("*.csv")), "the CSV logger wrote nothing"
+    # the loop's steps: all of them ran (tiny() evaluates and checkpoints), within the wall time
+    phases = summary["phase_seconds"]
+    assert set(phases) == {"collect", "store", "update", "report", "evaluate", "checkpoint"}
+    assert min(phases.values()) > 0 and sum(phases.values()) <= summary["wall_time_s"] + 1e-3
     return summary
 
 
@@ -65,6 +69,10 @@ def test_resume_continues_a_stopped_run(tmp_path):
     assert summary["wall_time_s"] == pytest.approx(wall, abs=1e-3) and wall > segments[1]["wall_time_s"] > 0
     assert summary["fps"] == pytest.approx(300 / wall, rel=1e-3)
     assert segments[1]["fps"] == pytest.approx(150 / segments[1]["wall_time_s"], rel=1e-2)
+    # and so is every step's time: the summary's is the sum of the segments'
+    for phase, seconds in summary["phase_seconds"].items():
+        assert seconds == pytest.approx(sum(s["phase_seconds"].get(phase, 0) for s in segments), abs=2e-3)
+    assert all(s["phase_seconds"]["update"] > 0 for s in segments)
 
 
 def test_resume_with_a_memmap_buffer_outlives_the_checkpoint_it_came_from(tmp_path):
