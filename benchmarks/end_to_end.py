@@ -18,7 +18,11 @@ figure is the median over rounds. The settings:
 Besides the whole-process rate (start-up and the warm-up's random frames included), each cc-train
 run's *learning-phase* rate is read from its own log (``train/fps`` rows after the warm-up), and
 the pipeline's *update-only* rate -- the same ``UpdateStep`` sampling the same replay buffer, no
-environment -- is timed in this process, so the share of time spent outside the update is visible;
+environment -- is timed in this process, so the share of time spent outside the update is visible.
+The run's own clock gives the same share from within the run (``time/update_share``, the
+learning phase's mean): a figure from one process, free of the drift between this process's
+timing and the run's, and with it the run's *in-run update rate* (learning-phase frames/s over
+that share, one update per frame);
 so is SB3's (its own ``model.train`` over a buffer of random frames), alternating with it: with one
 update per frame the update takes most of both contenders' frames, so the update-only ratio is
 about as high as the learning phase's can go.
@@ -99,16 +103,22 @@ def run(cmd: list[str]) -> tuple[float, str]:
     return time.perf_counter() - start, result.stdout
 
 
-def learning_fps(run_dir: Path, warmup: int) -> float:
-    """Frames/s between the first ``train/fps`` row past the warm-up and the last, from the run's own log."""
-    with open(run_dir / "logs" / "scalars" / "train" / "fps.csv") as f:
-        rows = [(float(r[0]), float(r[1])) for r in csv.reader(f)]
-    rows = [(frames, frames / fps) for frames, fps in rows if frames > warmup]  # (frames, seconds since start)
+def _scalars(run_dir: Path, name: str) -> list[tuple[float, float]]:
+    with open(run_dir / "logs" / "scalars" / f"{name}.csv") as f:
+        return [(float(r[0]), float(r[1])) for r in csv.reader(f)]
+
+
+def learning_phase(run_dir: Path, warmup: int) -> tuple[float, float]:
+    """``(frames/s, update share)`` between the first ``train/fps`` row past the warm-up and the last, from
+    the run's own log; the update share is the mean of ``time/update_share`` over the windows in between
+    (the share of the wall time the run spent in its updates)."""
+    rows = [(frames, frames / fps) for frames, fps in _scalars(run_dir, "train/fps") if frames > warmup]
     if len(rows) < 2:
         raise ValueError(f"{run_dir} logged {len(rows)} train/fps row(s) after the warm-up of {warmup} frames; "
                          "expected at least 2 (train longer, or log more often)")
     (f0, t0), (f1, t1) = rows[0], rows[-1]
-    return (f1 - f0) / (t1 - t0)
+    shares = [share for frames, share in _scalars(run_dir, "time/update_share") if f0 < frames <= f1]
+    return (f1 - f0) / (t1 - t0), statistics.fmean(shares)
 
 
 def cc_command(algo: str, setting: str, frames: int, warmup: int, run_dir: Path) -> list[str]:
@@ -201,8 +211,9 @@ def markdown(rows: list[dict], rounds: int) -> str:
         "",
         "| algo | setting | frames | cc_torchrl frames/s | Stable-Baselines3 frames/s | ratio | target | "
         "cc_torchrl learning-phase frames/s | SB3 learning-phase frames/s | update-only updates/s | "
-        "learning phase / update-only | SB3 update-only updates/s | update-only ratio |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        "learning phase / update-only | update share in the run | in-run update rate | "
+        "SB3 update-only updates/s | update-only ratio |",
+        "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
     ]
     for row in rows:
         target = TARGETS.get(row["setting"])
@@ -212,7 +223,8 @@ def markdown(rows: list[dict], rounds: int) -> str:
             f"| {row['algo'].upper()} | {row['setting']} | {row['frames']} ({row['warmup']} warm-up) | "
             f"{row['cc_fps']:.1f} | {row['sb3_fps']:.1f} | {row['ratio']:.2f}x | "
             f"{f'{target}x' if target else '–'} | {row['learning_fps']:.1f} | {row['sb3_learning_fps']:.1f} | "
-            f"{row['update_only']:.1f} | {share:.0%}{share_target} | {row['sb3_update_only']:.1f} | "
+            f"{row['update_only']:.1f} | {share:.0%}{share_target} | {row['update_share']:.0%} | "
+            f"{row['learning_fps'] / row['update_share']:.1f} | {row['sb3_update_only']:.1f} | "
             f"{row['update_only'] / row['sb3_update_only']:.2f}x |")
     return "\n".join(lines) + "\n"
 
@@ -237,12 +249,14 @@ def main() -> None:
         with tempfile.TemporaryDirectory() as tmp:
             for setting in args.settings:
                 n_envs = SETTINGS[setting][1]
-                cc, learning = [], []
+                cc, learning, update_share = [], [], []
                 for i in range(args.rounds):
                     run_dir = Path(tmp) / f"{setting}{i}"
                     wall, _ = run(cc_command(algo, setting, args.frames, args.warmup, run_dir))
                     cc.append(args.frames / wall)
-                    learning.append(learning_fps(run_dir, args.warmup))
+                    fps, share = learning_phase(run_dir, args.warmup)
+                    learning.append(fps)
+                    update_share.append(share)
                     if len(sb3_runs.get(n_envs, [])) < args.rounds:  # SB3 runs once per env count and round
                         code = SB3.format(algo=algo, frames=args.frames, warmup=args.warmup, n_envs=n_envs)
                         wall, out = run([sys.executable, "-c", code])
@@ -254,13 +268,15 @@ def main() -> None:
                     "cc_fps": statistics.median(cc), "sb3_fps": statistics.median(s[0] for s in sb3),
                     "ratio": statistics.median(a / b[0] for a, b in zip(cc, sb3, strict=True)),
                     "learning_fps": statistics.median(learning),
+                    "update_share": statistics.median(update_share),
                     "sb3_learning_fps": statistics.median(s[1] for s in sb3),
                     "update_only": update_only,
                     "sb3_update_only": sb3_update_only,
                 }
                 rows.append(row)
                 print(f"{algo:<4} {setting:<10} cc_torchrl {row['cc_fps']:.1f}/s  SB3 {row['sb3_fps']:.1f}/s  "
-                      f"ratio {row['ratio']:.2f}x  learning phase {row['learning_fps']:.1f}/s  "
+                      f"ratio {row['ratio']:.2f}x  learning phase {row['learning_fps']:.1f}/s "
+                      f"({row['update_share']:.0%} in updates)  "
                       f"update-only {update_only:.1f}/s (SB3 {sb3_update_only:.1f}/s)", flush=True)
     _report.write_results(args.json, rows, args.markdown, lambda: markdown(rows, args.rounds))
 

@@ -36,3 +36,20 @@ def test_the_sb3_baseline_with_n_step_uses_sb3s_n_step_buffer():
     assert type(plain.replay_buffer) is ReplayBuffer
     assert isinstance(nstep.replay_buffer, NStepReplayBuffer)
     assert (nstep.replay_buffer.n_steps, nstep.replay_buffer.gamma) == (3, 0.99)
+
+
+def test_the_end_to_end_benchmark_reads_the_learning_phase_from_the_run_s_log(tmp_path):
+    """Frames/s between the first row past the warm-up and the last; the update share over the windows
+    in between, not the one that ends at the first row."""
+    from benchmarks.end_to_end import learning_phase
+
+    scalars = tmp_path / "logs" / "scalars"
+    (scalars / "train").mkdir(parents=True)
+    (scalars / "time").mkdir()
+    # cumulative frames/s since the start: 1000 frames at 10 s, 1500 at 15 s, 2000 at 17.5 s, 2500 at 20 s
+    (scalars / "train" / "fps.csv").write_text("1000,100\n1500,100\n2000,114.28571428571429\n2500,125\n")
+    (scalars / "time" / "update_share.csv").write_text("1000,0.1\n1500,0.5\n2000,0.8\n2500,0.9\n")
+    fps, share = learning_phase(tmp_path, warmup=1000)
+    assert fps == pytest.approx(1000 / 5.0) and share == pytest.approx(0.85)
+    with pytest.raises(ValueError, match="logged 1 train/fps row"):
+        learning_phase(tmp_path, warmup=2000)
