@@ -353,8 +353,8 @@ def run(cfg: DictConfig) -> float:
     from cc_torchrl.envs import EnvError
     from cc_torchrl.trainers.faults import EnvCrashError, NonFiniteDataError, OutputError, WorkerDiedError
     from cc_torchrl.trainers.loop import TrainingInterrupted, train
-    from cc_torchrl.trainers.update import NonFiniteError
     from cc_torchrl.trainers.timing import shares_text
+    from cc_torchrl.trainers.update import NonFiniteError
 
     codes = {ConfigError: EXIT_USER_ERROR, EnvError: EXIT_USER_ERROR, NonFiniteError: EXIT_NON_FINITE,
              NonFiniteDataError: EXIT_NON_FINITE, EnvCrashError: EXIT_ENV_CRASH, WorkerDiedError: EXIT_ENV_CRASH,
