@@ -8,16 +8,18 @@ import pytest
 from cc_torchrl.trainers.loop import train
 from tests.conftest import compose_config, tiny
 
-#: what legitimately differs between two runs of one config: time
-TIMING = {"train/fps"}
+#: what legitimately differs between two runs of one config: time (frames/s, each step's share of a
+#: report window, the summary's wall time and seconds per step)
+TIMING_LOGS = ("train/fps", "time/")
+TIMING_SUMMARY = {"wall_time_s", "fps", "segments", "phase_seconds"}
 
 
 def metrics(run_dir):
     scalars = run_dir / "logs" / "scalars"
     logs = {str(p.relative_to(scalars).with_suffix("")): p.read_text() for p in scalars.rglob("*.csv")}
     summary = json.loads((run_dir / "summary.json").read_text())
-    return ({k: v for k, v in logs.items() if k not in TIMING},
-            {k: v for k, v in summary.items() if k not in ("wall_time_s", "fps", "segments")})
+    return ({k: v for k, v in logs.items() if not k.startswith(TIMING_LOGS)},
+            {k: v for k, v in summary.items() if k not in TIMING_SUMMARY})
 
 
 @pytest.mark.parametrize("replay", ["uniform", "prioritized"])
