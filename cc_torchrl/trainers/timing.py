@@ -47,7 +47,7 @@ class PhaseClock:
     def __init__(self) -> None:
         #: seconds of each step since the clock started
         self.seconds: dict[str, float] = {}
-        self._window: dict[str, float] = {}
+        self._window_base: dict[str, float] = {}  # ``seconds`` when the window started
         self._window_start = time.perf_counter()
         self._phase: str | None = None
         self._entered = 0.0
@@ -63,16 +63,15 @@ class PhaseClock:
 
     def __exit__(self, *exc) -> None:
         elapsed = time.perf_counter() - self._entered
-        phase = self._phase
-        self.seconds[phase] = self.seconds.get(phase, 0.0) + elapsed
-        self._window[phase] = self._window.get(phase, 0.0) + elapsed
+        self.seconds[self._phase] = self.seconds.get(self._phase, 0.0) + elapsed
 
     def window_shares(self) -> dict[str, float]:
         """Each timed step's share of the wall time since the last call (or the start); starts a new window."""
         now = time.perf_counter()
         wall = max(now - self._window_start, 1e-9)
-        shares = {phase: self._window.get(phase, 0.0) / wall for phase in self.seconds}
-        self._window, self._window_start = {}, now
+        base = self._window_base
+        shares = {phase: (seconds - base.get(phase, 0.0)) / wall for phase, seconds in self.seconds.items()}
+        self._window_base, self._window_start = dict(self.seconds), now
         return shares
 
 
