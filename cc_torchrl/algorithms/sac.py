@@ -9,6 +9,7 @@ from cc_torchrl.algorithms import register
 from cc_torchrl.algorithms.spec import AlgorithmSpec, named_parameters
 from cc_torchrl.configs.ranges import COUNT, ENTROPY, POSITIVE, Range, ranged
 from cc_torchrl.configs.loss import LossConfig
+from cc_torchrl.envs import action_scale
 from cc_torchrl.modules import TanhNormalSampler, make_tanh_normal_actor
 from cc_torchrl.objectives import SACLoss
 
@@ -65,6 +66,28 @@ def _rules(cfg) -> list[tuple[bool, str]]:
     ]
 
 
+def max_entropy(env) -> float:
+    """The largest differential entropy an action distribution on the env's action box can have,
+    in nats: the uniform distribution's, ``sum(log(high - low))``. A tanh-squashed Gaussian stays
+    below it, so a ``target_entropy`` at or above it can never be met."""
+    scale = action_scale(env)
+    return float((2 * scale.reshape(-1, scale.shape[-1])[0]).log().sum())  # one copy's, of a batched env
+
+
+def _env_rules(cfg, env) -> list[tuple[bool, str]]:
+    target = cfg.loss.target_entropy
+    if target == "auto":
+        return []
+    bound = max_entropy(env)
+    return [(
+        target >= bound,
+        f"loss.target_entropy={target} is at or above {bound:.3g} nats, the most that an action in the box of "
+        f"{cfg.env.name} can have (the uniform distribution's, sum(log(high - low)) over its "
+        f"{env.action_spec.shape[-1]} dimensions); the temperature would grow without end; "
+        f"expected a number below {bound:.3g}, or 'auto' (-dim(A))",
+    )]
+
+
 def _health(loss: SACLoss, cfg) -> dict:
     learned = not loss.fixed_alpha
     return {
@@ -84,6 +107,7 @@ SAC = register(
         parameter_groups=_groups,
         actor_terms=_temperature,
         rules=_rules,
+        env_rules=_env_rules,
         health=_health,
     ),
     store=False,

@@ -11,8 +11,9 @@ import torch
 from cc_torchrl.configs import GROUP_SCHEMAS, HealthConfig, TrainConfig
 from cc_torchrl.configs.devices import resolve_device
 from cc_torchrl.configs.schema import CheckpointConfig, ConfigError, EvalConfig
-from cc_torchrl.configs.validation import _checks, validate
-from cc_torchrl.envs import EnvError, check_env
+from cc_torchrl.algorithms.sac import max_entropy
+from cc_torchrl.configs.validation import _checks, check_with_env, validate
+from cc_torchrl.envs import EnvError, check_env, make_env
 from cc_torchrl.trainers.loop import train
 from tests.conftest import compose_config, tiny
 from tests.reliability.envs import IMAGE_OBSERVATION, INT_OBSERVATION, MATRIX_ACTION, UNBOUNDED_ACTION
@@ -101,6 +102,15 @@ BAD_INPUTS = [
     ("sac", ["loss.max_alpha=0.5"],
      "loss.alpha_init=1.0 is outside [loss.min_alpha, loss.max_alpha] = [null, 0.5]; expected an initial "
      "temperature inside the clamp."),
+    # keys that must agree with the environment (Pendulum's action box is [-2, 2])
+    ("sac", ["loss.target_entropy=5"],
+     "loss.target_entropy=5 is at or above 1.39 nats, the most that an action in the box of Pendulum-v1 can have "
+     "(the uniform distribution's, sum(log(high - low)) over its 1 dimensions); the temperature would grow without "
+     "end; expected a number below 1.39, or 'auto' (-dim(A))."),
+    ("sac", ["loss.target_entropy=1.3863", "collector.num_envs=2"],
+     "loss.target_entropy=1.3863 is at or above 1.39 nats, the most that an action in the box of Pendulum-v1 can "
+     "have (the uniform distribution's, sum(log(high - low)) over its 1 dimensions); the temperature would grow "
+     "without end; expected a number below 1.39, or 'auto' (-dim(A))."),
     ("td3", ["loss.name=sac"],
      "loss.name='sac' does not match the composed loss group (TD3LossConfig); expected the composed loss's own "
      "name (choose a loss with loss=sac, not loss.name)."),
@@ -184,6 +194,18 @@ def _all_schemas():
 #: fields whose type is their whole range
 FREE = {"project", "loss", "env", "network", "replay", "target_updater", "collector", "optim", "logger", "eval",
         "checkpoint", "health"}
+
+
+@pytest.mark.parametrize("num_envs", [1, 3])
+def test_the_entropy_bound_is_the_uniform_distributions(num_envs):
+    cfg = compose_config(tiny([f"collector.num_envs={num_envs}"], "sac"))
+    env = make_env("Pendulum-v1", seed=0, num_envs=num_envs)
+    assert max_entropy(env) == pytest.approx(math.log(4.0))  # one copy's box, [-2, 2]
+    cfg.loss.target_entropy = 1.38  # just below log 4: reachable
+    check_with_env(cfg, env)
+    cfg.loss.target_entropy = 1.39
+    with pytest.raises(ConfigError, match=r"^loss.target_entropy=1.39 is at or above 1.39 nats"):
+        check_with_env(cfg, env)
 
 
 def test_the_largest_seed_runs(tmp_path):
