@@ -27,10 +27,16 @@ that a report is reproducible), the interquartile mean of the final returns
 frames per second (mean over seeds). With one seed there is no interval, and the table says so
 ("—"); with two the interval only spans the two values, which understates the uncertainty.
 
-Exit status: 0 when the report is written; 2 for bad input (no runs found, runs of different
-environments without ``--force``, a run without evaluations, a missing or corrupt
-``summary.json`` or config), reported as one line on stderr naming the path, the field and
-what was expected.
+A run with nothing to report yet is skipped, with one line on stderr naming it and why, and the
+report says how many were skipped: a run without ``summary.json`` (unfinished: still running,
+stopped or killed; or failed, with the exit status its sweep recorded) and a run without
+evaluations (``eval.episodes=0``). ``--strict`` refuses them instead.
+
+Exit status: 0 when the report is written; 2 for bad input (no runs found, nothing left once the
+unfinished runs are skipped, runs of different environments without ``--force``, a corrupt
+``summary.json`` or config; with ``--strict``, a run without evaluations or without
+``summary.json``), reported as one line on stderr naming the path, the field and what was
+expected.
 """
 
 from __future__ import annotations
@@ -44,7 +50,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["ReportError", "Run", "Group", "find_runs", "load_run", "group_runs", "markdown_report", "plot_groups",
+__all__ = ["ReportError", "UnfinishedRun", "Run", "Group", "find_runs", "load_run", "group_runs", "markdown_report", "plot_groups",
            "main"]
 
 #: confidence level of the bootstrap intervals
@@ -64,6 +70,15 @@ _ABSENT = object()  # a key that a run's config does not have (e.g. loss.policy_
 
 class ReportError(Exception):
     """Bad input: ``cc-report`` prints it as one line and exits with status 2."""
+
+
+class UnfinishedRun(ReportError):
+    """A run with nothing to report yet (no ``summary.json``, or no evaluation): ``cc-report``
+    skips it, naming ``path`` and ``reason``, unless ``--strict`` makes it an error."""
+
+    def __init__(self, path: Path, reason: str, message: str) -> None:
+        super().__init__(message)
+        self.path, self.reason = path, reason
 
 
 @dataclass(frozen=True)
@@ -200,11 +215,25 @@ _SUMMARY_FIELDS = {
 }
 
 
+def _why_unfinished(run_dir: Path) -> str:
+    """Why a run has no ``summary.json``: the exit status its sweep recorded, if it failed."""
+    job = run_dir.parent / ".jobs" / f"{run_dir.name}.json"  # cc-train's record of a sweep's job
+    try:
+        code = json.loads(job.read_text()).get("code")
+    except (OSError, ValueError, AttributeError):
+        code = None
+    if isinstance(code, int) and code != 0:
+        return f"failed with exit {code}"
+    return "unfinished (no summary.json: still running, stopped or killed; resume=true finishes it)"
+
+
 def _read_summary(path: Path) -> dict:
     where = _shown(path)
     expected = "expected the summary.json that cc-train writes at the end of a run"
     if not path.is_file():
-        raise ReportError(f"{where}: missing (the run did not finish?); {expected}.")
+        reason = _why_unfinished(path.parent)
+        why = "the run " + reason if reason.startswith("failed") else "the run did not finish?"
+        raise UnfinishedRun(path.parent, reason, f"{where}: missing ({why}); {expected}.")
     try:
         summary = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError) as err:
@@ -256,8 +285,9 @@ def load_run(path: str | Path) -> Run:
     """Read one run directory: its summary, its resolved config, its evaluation curve.
 
     Raises:
-        ReportError: a missing or corrupt ``summary.json`` or ``.hydra/config.yaml``, or a run
-            without any evaluation (``eval.episodes=0``).
+        UnfinishedRun: no ``summary.json`` (the run is unfinished or failed), or no evaluation
+            (``eval.episodes=0``).
+        ReportError: a corrupt ``summary.json``, a missing or corrupt ``.hydra/config.yaml``.
     """
     path = Path(path)
     summary = _read_summary(path / "summary.json")
@@ -267,8 +297,9 @@ def load_run(path: str | Path) -> Run:
     final = summary["eval_return_mean"]
     if final is None or not math.isfinite(final):
         episodes = config.get("eval.episodes", "?")
-        raise ReportError(f"{_shown(path)}: no evaluation return in summary.json (eval_return_mean=null, "
-                          f"eval.episodes={episodes}); expected a run that evaluated its policy (eval.episodes > 0).")
+        raise UnfinishedRun(path, f"no evaluation (eval.episodes={episodes})",
+                            f"{_shown(path)}: no evaluation return in summary.json (eval_return_mean=null, "
+                            f"eval.episodes={episodes}); expected a run that evaluated its policy (eval.episodes > 0).")
     if summary["best_eval_return"] is None:
         summary = {**summary, "best_eval_return": max([final, *(r for _, r in curve)])}
     if not curve:
@@ -430,12 +461,14 @@ def _table(keys: Sequence[str], groups: Sequence[Group]) -> list[str]:
     return lines
 
 
-def markdown_report(keys: Sequence[str], groups: Sequence[Group], plot: str | None = None) -> str:
+def markdown_report(keys: Sequence[str], groups: Sequence[Group], plot: str | None = None,
+                    skipped: Sequence[UnfinishedRun] = ()) -> str:
     """The Markdown report: what was compared, the table, how to read it, the plot's link.
 
     Args:
         keys, groups: as :func:`group_runs` returns them.
         plot: the plot's path relative to the report (no link when ``None``).
+        skipped: the runs left out, each named with its reason.
     """
     runs = [run for group in groups for run in group.runs]
     envs = sorted({run.env for run in runs})
@@ -451,6 +484,9 @@ def markdown_report(keys: Sequence[str], groups: Sequence[Group], plot: str | No
                   "`<group>.name` are not shown); runs of a group differ only in their seed.", ""]
     else:
         lines += ["All runs have the same config but for their seed.", ""]
+    if skipped:
+        listed = "; ".join(f"{_shown(run.path)}: {run.reason}" for run in skipped)
+        lines += [f"Skipped {_plural(len(skipped), 'run')} with nothing to report: {listed}.", ""]
     lines += _table(keys, groups)
     lines += ["", f"Final and best return: each run's final and best evaluation return (mean over its evaluation "
               f"episodes), averaged over the group's seeds; CI: {CONFIDENCE:.0%} percentile-bootstrap confidence "
@@ -511,6 +547,9 @@ def _parser() -> argparse.ArgumentParser:
                              "itself a run, else in the current directory)")
     parser.add_argument("--plot", metavar="FILE", help="the learning-curve PNG (default: report.png beside the table)")
     parser.add_argument("--force", action="store_true", help="compare runs of different environments")
+    parser.add_argument("--strict", action="store_true",
+                        help="refuse runs with nothing to report (unfinished, failed, no evaluation) instead of "
+                             "skipping them")
     return parser
 
 
@@ -518,7 +557,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Compare the runs that the command line names; returns the exit status (0, or 2)."""
     try:
         args = _parser().parse_args(argv)
-        runs = [load_run(path) for path in find_runs(args.paths)]
+        runs, skipped = [], []
+        for path in find_runs(args.paths):
+            try:
+                runs.append(load_run(path))
+            except UnfinishedRun as err:
+                if args.strict:
+                    raise
+                skipped.append(err)
+                print(f"cc-report: skipped {_shown(err.path)}: {err.reason}", file=sys.stderr, flush=True)
+        if not runs:
+            raise ReportError(f"nothing to report: {_plural(len(skipped), 'run')} found, all skipped (above); "
+                              "expected at least one finished run with evaluations.")
         envs: dict[str, list[Run]] = {}
         for run in runs:
             envs.setdefault(run.env, []).append(run)
@@ -536,7 +586,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 raise ReportError(f"{_shown(out)}: its directory {_shown(out.parent)} does not exist; expected an "
                                   "output path in an existing directory.")
         plot_groups(groups, plot)
-        text = markdown_report(keys, groups, os.path.relpath(plot.resolve(), table.resolve().parent))
+        text = markdown_report(keys, groups, os.path.relpath(plot.resolve(), table.resolve().parent), skipped)
         table.write_text(text)
     except ReportError as err:
         print(f"cc-report: error: {' '.join(str(err).split())}", file=sys.stderr, flush=True)
@@ -545,7 +595,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"cc-report: error: {err}; expected writable output paths (--table, --plot).", file=sys.stderr)
         return 2
     print(text, end="")
-    print(f"cc-report: wrote {_shown(table)} and {_shown(plot)}", file=sys.stderr)
+    also = f" ({_plural(len(skipped), 'run')} skipped)" if skipped else ""
+    print(f"cc-report: wrote {_shown(table)} and {_shown(plot)}{also}", file=sys.stderr)
     return 0
 
 

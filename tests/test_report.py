@@ -219,13 +219,29 @@ BAD = {
     "missing-field": (lambda p: _corrupt(p, json.dumps({"seed": 0})), ["summary.json", "'frames'"]),
     "wrong-type": (lambda p: _corrupt(p, json.dumps({**json.loads((p / "summary.json").read_text()),
                                                      "frames": "many"})), ["frames='many'", "integer"]),
-    "no-summary": (lambda p: (p / "summary.json").unlink(), ["summary.json", "missing"]),
     "no-config": (lambda p: (p / ".hydra" / "config.yaml").unlink(), ["config.yaml", "missing"]),
     "bad-csv": (lambda p: (p / "logs/scalars/eval/return_mean.csv").write_text("1500,x\n"), ["return_mean.csv",
                                                                                              "line 1"]),
-    "no-evaluations": (lambda p: _corrupt(p, json.dumps({**json.loads((p / "summary.json").read_text()),
-                                                         "eval_return_mean": None, "best_eval_return": None})),
-                       ["no evaluation return", "eval.episodes"]),
+}
+
+
+def _no_evaluations(path):
+    _corrupt(path, json.dumps({**json.loads((path / "summary.json").read_text()), "eval_return_mean": None,
+                               "best_eval_return": None}))
+
+
+def _failed_in_a_sweep(path):
+    (path / "summary.json").unlink()
+    (path.parent / ".jobs").mkdir()
+    (path.parent / ".jobs" / f"{path.name}.json").write_text(json.dumps({"num": 1, "code": 3}))
+
+
+#: runs with nothing to report: (damage, the reason cc-report skips them for, the words of --strict's refusal)
+UNFINISHED = {
+    "no-summary": ((lambda p: (p / "summary.json").unlink()), "unfinished (no summary.json",
+                   ["summary.json", "missing (the run did not finish?)"]),
+    "failed": (_failed_in_a_sweep, "failed with exit 3", ["summary.json", "missing (the run failed with exit 3)"]),
+    "no-evaluations": (_no_evaluations, "no evaluation (eval.episodes=?)", ["no evaluation return", "eval.episodes"]),
 }
 
 
@@ -246,6 +262,45 @@ def test_bad_run(tmp_path, capsys, case):
     damage(tmp_path / "s" / "1")
     assert_one_line_error(*report(capsys, tmp_path / "s"), os.path.join("s", "1"), *needles)
     assert not (tmp_path / "s" / "report.md").exists()
+
+
+@pytest.mark.parametrize("case", sorted(UNFINISHED))
+def test_a_run_with_nothing_to_report_is_skipped_and_named(tmp_path, capsys, case):
+    damage, reason, _ = UNFINISHED[case]
+    for seed in range(3):
+        fake_run(tmp_path / "s" / str(seed), seed, final=-100.0 - seed)
+    damage(tmp_path / "s" / "1")
+    status, out, err = report(capsys, tmp_path / "s")
+    assert status == 0, err
+    skipped = os.path.join("s", "1")
+    lines = err.strip().splitlines()
+    assert lines[0].startswith("cc-report: skipped ") and f"{skipped}: {reason}" in lines[0], err
+    assert lines[-1].endswith("(1 run skipped)"), err
+    assert len(lines) == 2, err
+    assert "Skipped 1 run with nothing to report: " in out and f"{skipped}: {reason}" in out
+    (row,) = table_rows(out)
+    assert row["seeds"] == "0, 2" and row["final return"] == "-101.0", row  # runs 0 and 2 only
+
+
+@pytest.mark.parametrize("case", sorted(UNFINISHED))
+def test_strict_refuses_a_run_with_nothing_to_report(tmp_path, capsys, case):
+    damage, _, needles = UNFINISHED[case]
+    fake_run(tmp_path / "s" / "0", 0)
+    fake_run(tmp_path / "s" / "1", 1)
+    damage(tmp_path / "s" / "1")
+    assert_one_line_error(*report(capsys, tmp_path / "s", "--strict"), os.path.join("s", "1"), *needles)
+    assert not (tmp_path / "s" / "report.md").exists()
+
+
+def test_nothing_left_once_skipped(tmp_path, capsys):
+    fake_run(tmp_path / "s" / "0", 0)
+    (tmp_path / "s" / "0" / "summary.json").unlink()
+    status, out, err = report(capsys, tmp_path / "s")
+    assert status == 2 and out == ""
+    lines = err.strip().splitlines()
+    assert lines[0].startswith("cc-report: skipped ") and f"{os.path.join('s', '0')}: unfinished" in lines[0], err
+    assert lines[1].startswith("cc-report: error: nothing to report: 1 run found, all skipped"), err
+    assert len(lines) == 2 and not (tmp_path / "s" / "report.md").exists()
 
 
 def test_no_runs_found(tmp_path, capsys):
