@@ -211,6 +211,9 @@ class SweepReport(Callback):
         jobs = Path(str(config.hydra.sweep.dir)) / ".jobs"
         shutil.rmtree(jobs, ignore_errors=True)  # an earlier sweep's, in the same directory
         _SWEEP["jobs"] = jobs
+        # the sweep's own command line: a job's overrides not in it are the job's own (the values a launcher or
+        # a sweeper such as Optuna's chose for it)
+        _SWEEP["task"] = list(config.hydra.overrides.task)
 
     def on_job_end(self, config: DictConfig, job_return, **kwargs) -> None:
         from hydra.core.utils import JobStatus
@@ -242,7 +245,7 @@ def _sweep_outcome() -> int | None:
     failed = [r for r in records if r["code"]]
     if not failed:
         return None
-    common = set.intersection(*(set(r["overrides"]) for r in records))  # the sweep's, not the job's
+    common = set(_SWEEP.get("task", ()))  # the sweep's, not the job's
     for r in failed:
         own = [o for o in r["overrides"] if o not in common]
         _report(f"job {r['num']} ({' '.join(own) or 'no overrides'}) failed with exit {r['code']} "
@@ -408,6 +411,9 @@ def main() -> None:
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises instead of printing its own block and exiting 1
     try:
         run()
+        code = _sweep_outcome()  # a sweeper that tolerates failed trials (Optuna's max_failure_rate) returns
+        if code is not None:
+            sys.exit(code)
     except Exception as err:  # noqa: BLE001 - every error ends here: reported in one line, or re-raised
         code = _sweep_outcome()
         if code is not None:

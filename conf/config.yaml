@@ -16,6 +16,11 @@ defaults:
 hydra:
   job:
     chdir: false
+  hydra_logging:
+    loggers:
+      # optional sweepers' dependencies that announce each of their plugins at INFO (Optuna's alembic)
+      alembic:
+        level: WARNING
   help:
     app_name: cc-train
     header: |
