@@ -172,11 +172,11 @@ def _check_action_space(name: str, env: GymWrapper) -> None:
         )
 
 
-def _one_copy(name: str) -> gym.Env:
+def _one_copy(name: str, render_mode: str | None = None) -> gym.Env:
     """One copy of the task, built where it runs (an ``AsyncVectorEnv`` or ``ParallelEnv`` worker):
     as ``GymEnv`` builds its own, without gymnasium's checker and with MuJoCo's messages quieted,
     its float64 observations (MuJoCo's) cast to float32 by gymnasium's ``TransformObservation``."""
-    env = gym.make(env_spec(name), disable_env_checker=True)
+    env = gym.make(env_spec(name), disable_env_checker=True, render_mode=render_mode)
     space = env.observation_space
     if isinstance(space, gym.spaces.Box) and space.dtype == np.float64:
         # the cast TorchRL's DoubleToFloat makes, done on the numpy array before TorchRL sees it
@@ -186,9 +186,9 @@ def _one_copy(name: str) -> gym.Env:
     return env
 
 
-def _wrapped_copy(name: str, device: str | torch.device | None) -> GymWrapper:
+def _wrapped_copy(name: str, device: str | torch.device | None, render_mode: str | None = None) -> GymWrapper:
     """One copy behind TorchRL's ``GymWrapper`` (a single env, or a ``SerialEnv``/``ParallelEnv`` copy)."""
-    return GymWrapper(_one_copy(name), device=device)
+    return GymWrapper(_one_copy(name, render_mode), device=device)
 
 
 def _has_float64(env) -> bool:
@@ -210,6 +210,7 @@ def make_env(
     observation_stats: tuple[torch.Tensor, torch.Tensor] | None = None,
     num_envs: int = 1,
     vectorization: str = "sync",
+    render_mode: str | None = None,
 ) -> TransformedEnv:
     """A seeded TorchRL env of the task with float32 observations and optional transforms.
 
@@ -238,6 +239,8 @@ def make_env(
             see :func:`observation_stats`.
         num_envs: copies of the task stepped as one batch (batch size ``[num_envs]``).
         vectorization: how the copies step, one of :data:`VECTORIZATION`.
+        render_mode: gymnasium's ``render_mode`` (``"rgb_array"`` for videos: see
+            :mod:`cc_torchrl.video`); one copy only.
 
     Returns:
         The transformed environment.
@@ -254,8 +257,10 @@ def make_env(
         raise ValueError(f"num_envs={num_envs!r} is not supported; expected an integer >= 1.")
     if vectorization not in VECTORIZATION:
         raise ValueError(f"vectorization={vectorization!r} is not supported; expected one of {list(VECTORIZATION)}.")
+    if render_mode is not None and num_envs != 1:
+        raise ValueError(f"render_mode={render_mode!r} with num_envs={num_envs} is not supported; expected num_envs=1.")
     if num_envs == 1:
-        base = _wrapped_copy(name, device)
+        base = _wrapped_copy(name, device, render_mode)
         _check_action_space(name, base)
     elif vectorization in ("sync", "async"):
         # auto-reset off: TorchRL resets the finished copies itself (gymnasium's reset_mask)

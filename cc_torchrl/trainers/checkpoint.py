@@ -9,6 +9,10 @@ A checkpoint is ``checkpoints/frames_<N>/`` holding
   and the sampler's generator (``replay.json``, ``rng/``);
 - ``manifest.json``, written last: the size and SHA-256 of every other file.
 
+Beside the newest ``keep`` checkpoints, ``checkpoints/best/`` holds the state of the evaluation with the
+best mean return so far (:func:`save_best`): its ``state.pt`` and manifest, which also records that
+evaluation's frames and return, and no replay buffer (it is for acting and evaluating, not resuming).
+
 It is written under a temporary name, flushed to disk, and renamed into place, so a process
 killed at any moment (SIGKILL included) leaves every earlier checkpoint complete and at most a
 temporary folder, which the next save removes and :func:`latest_checkpoint` never returns. A
@@ -31,12 +35,15 @@ from tensordict import TensorDict
 
 __all__ = [
     "save_checkpoint", "latest_checkpoint", "intact_checkpoint", "verify_checkpoint", "load_checkpoint",
-    "read_state", "CheckpointDamaged", "CHECKPOINT_DIR",
+    "read_state", "save_best", "best_checkpoint", "read_manifest", "remove_best", "CheckpointDamaged",
+    "CHECKPOINT_DIR", "BEST",
 ]
 
 #: The folder of the run directory that holds the checkpoints.
 CHECKPOINT_DIR = "checkpoints"
 MANIFEST = "manifest.json"
+#: The folder of ``checkpoints/`` that holds the best evaluation's state (:func:`save_best`).
+BEST = "best"
 _FORMAT = 2
 _PREFIX = "frames_"
 _TMP = ".tmp_"
@@ -130,12 +137,41 @@ def _load_replay(buffer, path: Path) -> None:
 # -- saving ------------------------------------------------------------------------------------
 
 
+def _write(tmp: Path, frames: int, state: dict, replay_buffer, extra: dict) -> None:
+    """``state.pt``, the buffer's transitions (unless ``replay_buffer`` is ``None``) and the manifest, into
+    the new folder ``tmp``, flushed to disk; a write that raises removes ``tmp``."""
+    try:
+        tmp.mkdir()
+        torch.save(state, tmp / "state.pt")
+        if replay_buffer is not None:
+            _dump_replay(replay_buffer, tmp / "replay")
+        files = {str(p.relative_to(tmp)): {"bytes": p.stat().st_size, "sha256": _sha256(p)} for p in _files(tmp)}
+        with open(tmp / MANIFEST, "w") as f:
+            json.dump({"format": _FORMAT, "frames": frames, **extra, "files": files}, f, indent=1)
+        _fsync_tree(tmp)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _put_in_place(root: Path, tmp: Path, final: Path) -> None:
+    """Rename ``tmp`` to ``final``; an existing ``final`` is displaced first and removed after."""
+    if final.exists():
+        old = root / f"{_OLD}{final.name}"
+        final.rename(old)
+        tmp.rename(final)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        tmp.rename(final)
+    _fsync_dir(root)
+
+
 def save_checkpoint(run_dir: Path, frames: int, state: dict, replay_buffer, *, keep: int = 2) -> Path:
     """Write ``state`` (``torch.save``), the replay buffer's held transitions and a manifest, atomically.
 
     Everything is written into a temporary folder, flushed, and renamed into place at the end,
     so a crash leaves either the complete checkpoint or none; a save that raises (a full disk)
-    removes its temporary folder. Only the newest ``keep`` are kept.
+    removes its temporary folder. Only the newest ``keep`` are kept (and the best, see :func:`save_best`).
 
     Examples:
         >>> import tempfile
@@ -160,28 +196,54 @@ def save_checkpoint(run_dir: Path, frames: int, state: dict, replay_buffer, *, k
     _recover(root)
     final = root / f"{_PREFIX}{frames:012d}"
     tmp = root / f"{_TMP}{final.name}"
-    try:
-        tmp.mkdir()
-        torch.save(state, tmp / "state.pt")
-        _dump_replay(replay_buffer, tmp / "replay")
-        files = {str(p.relative_to(tmp)): {"bytes": p.stat().st_size, "sha256": _sha256(p)} for p in _files(tmp)}
-        with open(tmp / MANIFEST, "w") as f:
-            json.dump({"format": _FORMAT, "frames": frames, "files": files}, f, indent=1)
-        _fsync_tree(tmp)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    if final.exists():  # the same frame count again (a stop right after a periodic checkpoint)
-        old = root / f"{_OLD}{final.name}"
-        final.rename(old)
-        tmp.rename(final)
-        shutil.rmtree(old, ignore_errors=True)
-    else:
-        tmp.rename(final)
-    _fsync_dir(root)
+    _write(tmp, frames, state, replay_buffer, {})
+    _put_in_place(root, tmp, final)  # the same frame count again: a stop right after a periodic checkpoint
     for stale in sorted(root.glob(f"{_PREFIX}*"))[:-keep]:
         shutil.rmtree(stale, ignore_errors=True)
     return final
+
+
+def save_best(run_dir: Path, frames: int, eval_return: float, state: dict) -> Path:
+    """Write ``state`` as ``checkpoints/best/`` -- the evaluation at ``frames`` whose mean return,
+    ``eval_return``, is the best so far -- atomically, in place of the previous best.
+
+    It holds ``state.pt`` and a manifest (which also records ``frames`` and ``eval_return``), no replay
+    buffer; :func:`latest_checkpoint`, :func:`intact_checkpoint` and ``keep`` never count it.
+
+    Examples:
+        >>> import tempfile
+        >>> run = Path(tempfile.mkdtemp())
+        >>> best = save_best(run, 100, -500.0, {"frames": 100})
+        >>> best = save_best(run, 300, -200.0, {"frames": 300})
+        >>> best == best_checkpoint(run), read_manifest(best)["eval_return"], read_state(best)["frames"]
+        (True, -200.0, 300)
+        >>> verify_checkpoint(best); latest_checkpoint(run) is None
+        True
+    """
+    root = Path(run_dir) / CHECKPOINT_DIR
+    root.mkdir(parents=True, exist_ok=True)
+    _recover(root)
+    final, tmp = root / BEST, root / f"{_TMP}{BEST}"
+    _write(tmp, frames, state, None, {"eval_return": float(eval_return)})
+    _put_in_place(root, tmp, final)
+    return final
+
+
+def best_checkpoint(run_dir: Path) -> Path | None:
+    """``checkpoints/best/`` if a run wrote one (its manifest exists), else ``None``; a save of it that was
+    killed half-way leaves the previous best, which this returns."""
+    root = Path(run_dir) / CHECKPOINT_DIR
+    for path in (root / BEST, root / f"{_OLD}{BEST}"):
+        if (path / MANIFEST).is_file():
+            return path
+    return None
+
+
+def remove_best(run_dir: Path) -> None:
+    """Remove ``checkpoints/best/`` (a new run in the directory: the best was an earlier run's)."""
+    root = Path(run_dir) / CHECKPOINT_DIR
+    for path in (root / BEST, root / f"{_OLD}{BEST}"):
+        shutil.rmtree(path, ignore_errors=True)
 
 
 def _recover(root: Path) -> None:
@@ -219,6 +281,25 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
     return found[0] if found else None
 
 
+def read_manifest(path: Path) -> dict:
+    """A checkpoint's manifest: ``format``, ``frames``, ``files`` (and ``eval_return`` for the best).
+
+    Raises:
+        ~cc_torchrl.trainers.checkpoint.CheckpointDamaged: the manifest is missing, unreadable or of
+            another format.
+    """
+    try:
+        with open(Path(path) / MANIFEST) as f:
+            manifest = json.load(f)
+        manifest["files"].items()
+        int(manifest["frames"])
+    except (OSError, ValueError, KeyError, TypeError, AttributeError) as err:
+        raise CheckpointDamaged(f"its {MANIFEST} is missing or unreadable ({type(err).__name__})") from None
+    if manifest.get("format") != _FORMAT:
+        raise CheckpointDamaged(f"its format is {manifest.get('format')!r}, expected {_FORMAT}")
+    return manifest
+
+
 def verify_checkpoint(path: Path) -> None:
     """Check every file of a checkpoint against its manifest: present, the same size, the same SHA-256.
 
@@ -227,14 +308,7 @@ def verify_checkpoint(path: Path) -> None:
             unreadable manifest).
     """
     path = Path(path)
-    try:
-        with open(path / MANIFEST) as f:
-            manifest = json.load(f)
-        files = manifest["files"]
-    except (OSError, ValueError, KeyError, TypeError) as err:
-        raise CheckpointDamaged(f"its {MANIFEST} is missing or unreadable ({type(err).__name__})") from None
-    if manifest.get("format") != _FORMAT:
-        raise CheckpointDamaged(f"its format is {manifest.get('format')!r}, expected {_FORMAT}")
+    files = read_manifest(path)["files"]
     for name, expected in files.items():
         file = path / name
         if not file.is_file():
@@ -275,15 +349,18 @@ def intact_checkpoint(run_dir: Path) -> tuple[Path | None, list[tuple[Path, str]
 # -- loading -------------------------------------------------------------------------------------
 
 
-def read_state(path: Path) -> dict:
+def read_state(path: Path, map_location=None) -> dict:
     """A checkpoint's ``state.pt`` (without touching its replay buffer), tensors and plain values only.
+
+    ``map_location``: where the tensors go (``torch.load``'s; ``"cpu"`` reads a CUDA run's checkpoint on
+    a machine without one).
 
     Raises:
         ~cc_torchrl.trainers.checkpoint.CheckpointDamaged: the file is not one ``torch.save`` wrote from
             plain values and tensors.
     """
     try:
-        return torch.load(Path(path) / "state.pt", weights_only=True)
+        return torch.load(Path(path) / "state.pt", weights_only=True, map_location=map_location)
     except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as err:
         reason = " ".join(str(err).split())[:200]
         raise CheckpointDamaged(f"state.pt does not load as plain tensors and values ({type(err).__name__}: "
