@@ -45,12 +45,12 @@ import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
 from hydra.types import RunMode
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, OmegaConf, open_dict
 
 from cc_torchrl.configs import register_configs
 from cc_torchrl.configs.schema import ConfigError
 
-__all__ = ["main", "run", "compose_error", "JobFailed"]
+__all__ = ["main", "run", "help_text", "compose_error", "JobFailed"]
 
 log = logging.getLogger("cc_torchrl")
 
@@ -403,9 +403,51 @@ def run(cfg: DictConfig) -> float:
     return summary["eval_return_mean"]
 
 
+def help_text(overrides: list[str], *, resolve: bool = False) -> str:
+    """``cc-train --help``: the ``hydra.help`` template (``conf/config.yaml``) filled in with the config
+    that ``overrides`` compose.
+
+    Hydra's own ``--help`` lists every config group, the schemas' and its own nested ones, before it
+    fills in the template, and spends seconds on it; this composes the config once and lists only the
+    groups a user picks options from. Nothing heavier than Hydra is imported.
+    """
+    import string
+
+    from hydra import compose, initialize_config_module
+
+    with initialize_config_module(config_module="cc_torchrl.conf", version_base="1.3"):
+        cfg = compose("config", overrides=overrides, return_hydra_config=True)
+        template = cfg.hydra.help.template  # its ${cc.groups:} reads the groups while Hydra is initialized
+    with open_dict(cfg):
+        del cfg["hydra"]
+    return string.Template(template).safe_substitute(CONFIG=OmegaConf.to_yaml(cfg, resolve=resolve))
+
+
+def _help_request(argv: list[str]) -> tuple[list[str], bool] | None:
+    """``(overrides, --resolve)`` when ``argv`` asks for cc-train's help and nothing else of Hydra's flags."""
+    if not {"--help", "-h"} & set(argv):
+        return None
+    rest = [a for a in argv if a not in ("--help", "-h", "--resolve")]
+    if any(a.startswith("-") for a in rest):  # another of Hydra's flags: Hydra's own help path
+        return None
+    return rest, "--resolve" in argv
+
+
 def main() -> None:
     """``cc-train``: Hydra's command line, every user error in one line and its exit status (see the
     module docstring); ``HYDRA_FULL_ERROR=1`` shows the whole error instead."""
+    request = _help_request(sys.argv[1:])
+    if request is not None:
+        try:
+            text = help_text(request[0], resolve=request[1])
+        except Exception as err:  # noqa: BLE001 - a compose error, in one line as on any other command line
+            message = None if _full_error() else compose_error(err)
+            if message is None:
+                raise
+            _report(f"error: {message}", file_too=False)
+            sys.exit(EXIT_USER_ERROR)
+        print(text)
+        return
     os.environ.setdefault(_FULL_ERROR, "1" if os.environ.get("HYDRA_FULL_ERROR") == "1" else "0")
     user_value = os.environ.get("HYDRA_FULL_ERROR")
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises instead of printing its own block and exiting 1

@@ -4,14 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
-
 from cc_torchrl.algorithms import register
 from cc_torchrl.algorithms.spec import AlgorithmSpec
 from cc_torchrl.configs.loss import LossConfig
 from cc_torchrl.configs.ranges import NON_NEGATIVE, OneOf, ranged
-from cc_torchrl.envs import action_scale
-from cc_torchrl.objectives import DDPGLoss
 
 __all__ = ["DDPGLossConfig", "DDPG"]
 
@@ -27,6 +23,10 @@ class DDPGLossConfig(LossConfig):
 
 
 def _env_rules(cfg, env) -> list[tuple[bool, str]]:
+    import torch
+
+    from cc_torchrl.envs import action_scale
+
     scale = action_scale(env)
     return [(
         cfg.loss.get("exploration") == "ou" and not torch.allclose(scale, scale[0]),
@@ -39,7 +39,7 @@ def _env_rules(cfg, env) -> list[tuple[bool, str]]:
 DDPG = register(
     AlgorithmSpec(
         name="ddpg",
-        loss_class=DDPGLoss,
+        loss_class="cc_torchrl.objectives:DDPGLoss",
         config=DDPGLossConfig,
         critic_loss_key="loss_value",
         pipeline_keys=frozenset({"exploration", "ou_theta", "ou_sigma"}),

@@ -9,9 +9,6 @@ from cc_torchrl.algorithms import register
 from cc_torchrl.algorithms.spec import AlgorithmSpec, named_parameters
 from cc_torchrl.configs.ranges import COUNT, ENTROPY, POSITIVE, Range, ranged
 from cc_torchrl.configs.loss import LossConfig
-from cc_torchrl.envs import action_scale
-from cc_torchrl.modules import TanhNormalSampler, make_tanh_normal_actor
-from cc_torchrl.objectives import SACLoss
 
 __all__ = ["SACLossConfig", "SAC"]
 
@@ -27,13 +24,15 @@ class SACLossConfig(LossConfig):
     target_entropy: Any = ranged("auto", ENTROPY)  #: "auto" (-dim(A)) or a number
 
 
-def _acting(loss: SACLoss, cfg, env):
+def _acting(loss, cfg, env):
+    from cc_torchrl.modules import TanhNormalSampler
+
     # explores by sampling its own distribution: the actor's tanh-normal, drawn without
     # building a distribution object per step (the same draws, the same live parameters)
     return TanhNormalSampler.from_actor(loss.actor_network)
 
 
-def _groups(loss: SACLoss) -> dict:
+def _groups(loss) -> dict:
     groups = {
         "actor": named_parameters(loss, "actor_network_params."),
         "critic": named_parameters(loss, "qvalue_network_params."),
@@ -43,7 +42,7 @@ def _groups(loss: SACLoss) -> dict:
     return groups
 
 
-def _temperature(loss: SACLoss, actor_metadata: dict, batch, optimizers) -> tuple[list, dict]:
+def _temperature(loss, actor_metadata: dict, batch, optimizers) -> tuple[list, dict]:
     """The temperature's loss, optimized with the actor's (they share no parameter: one backward)."""
     loss_alpha, metrics = loss.alpha_loss(actor_metadata.pop("log_prob"), batch)
     terms = [("alpha", loss_alpha, "loss_alpha")] if "alpha" in optimizers else []
@@ -70,6 +69,8 @@ def max_entropy(env) -> float:
     """The largest differential entropy an action distribution on the env's action box can have,
     in nats: the uniform distribution's, ``sum(log(high - low))``. A tanh-squashed Gaussian stays
     below it, so a ``target_entropy`` at or above it can never be met."""
+    from cc_torchrl.envs import action_scale
+
     scale = action_scale(env)
     return float((2 * scale.reshape(-1, scale.shape[-1])[0]).log().sum())  # one copy's, of a batched env
 
@@ -88,7 +89,7 @@ def _env_rules(cfg, env) -> list[tuple[bool, str]]:
     )]
 
 
-def _health(loss: SACLoss, cfg) -> dict:
+def _health(loss, cfg) -> dict:
     learned = not loss.fixed_alpha
     return {
         "target_entropy": float(loss.target_entropy),
@@ -100,9 +101,9 @@ def _health(loss: SACLoss, cfg) -> dict:
 SAC = register(
     AlgorithmSpec(
         name="sac",
-        loss_class=SACLoss,
+        loss_class="cc_torchrl.objectives:SACLoss",
         config=SACLossConfig,
-        make_actor=make_tanh_normal_actor,
+        make_actor="cc_torchrl.modules:make_tanh_normal_actor",
         acting_policy=_acting,
         parameter_groups=_groups,
         actor_terms=_temperature,

@@ -10,7 +10,6 @@ from cc_torchrl.algorithms import register
 from cc_torchrl.algorithms.spec import AlgorithmSpec, noisy_policy
 from cc_torchrl.configs.loss import LossConfig
 from cc_torchrl.configs.ranges import COUNT, NON_NEGATIVE, Range, ranged
-from cc_torchrl.objectives import PairSoftUpdate, SD3Loss, SD3Policy, sd3_beta
 
 __all__ = ["SD3LossConfig", "SD3"]
 
@@ -32,11 +31,15 @@ class SD3LossConfig(LossConfig):
     sequential: bool = False  #: the paper's schedule: pair 1 on one batch, then pair 2 on another
 
 
-def _acting(loss: SD3Loss, cfg, env):
+def _acting(loss, cfg, env):
+    from cc_torchrl.objectives import SD3Policy
+
     return noisy_policy(SD3Policy(loss), cfg, env)
 
 
 def _beta(kwargs: dict, env_name: str) -> dict:
+    from cc_torchrl.objectives import sd3_beta
+
     if kwargs.get("beta") is None:
         try:
             kwargs["beta"] = sd3_beta(env_name or "")
@@ -50,14 +53,14 @@ def _beta(kwargs: dict, env_name: str) -> dict:
 SD3 = register(
     AlgorithmSpec(
         name="sd3",
-        loss_class=SD3Loss,
+        loss_class="cc_torchrl.objectives:SD3Loss",
         config=SD3LossConfig,
         acting_policy=_acting,
         pairs=2,
         pipeline_keys=frozenset({"sequential"}),
         noise_keys=("policy_noise", "noise_clip"),
         prepare=_beta,
-        target_updater=PairSoftUpdate,
+        target_updater="cc_torchrl.objectives:PairSoftUpdate",
     ),
     store=False,
 )

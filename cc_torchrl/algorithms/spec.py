@@ -10,20 +10,22 @@ read the spec; none of them branches on the loss type.
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import torch
-from tensordict import TensorDictBase
-from tensordict.nn import TensorDictModuleBase, TensorDictSequential
-from torch import nn
+if TYPE_CHECKING:  # the spec files import no torch, so that the config schemas beside them do not either
+    from tensordict import TensorDictBase
+    from tensordict.nn import TensorDictModuleBase
+    from torch import nn
 
-from cc_torchrl.envs import action_scale
-from cc_torchrl.modules import GaussianExploration, OrnsteinUhlenbeckExploration, make_deterministic_actor
-from cc_torchrl.objectives import ForeachSoftUpdate
-from cc_torchrl.objectives.common import ActorCriticLoss
+    from cc_torchrl.objectives.common import ActorCriticLoss
 
 __all__ = ["AlgorithmSpec", "noisy_policy", "named_parameters"]
+
+#: the fields that may be given as ``"module:attribute"``, imported on first use
+IMPORTED_FIELDS = frozenset({"loss_class", "make_actor", "target_updater"})
 
 def named_parameters(loss: ActorCriticLoss, prefix: str) -> list[nn.Parameter]:
     """The loss's trainable parameters whose name starts with ``prefix``."""
@@ -49,6 +51,12 @@ def noisy_policy(actor: TensorDictModuleBase, cfg: Mapping, env) -> TensorDictMo
     tensordict keys). OU's ``sigma`` is one number, ``ou_sigma`` times the first dimension's
     scale: validation requires the same scale in every dimension.
     """
+    import torch
+    from tensordict.nn import TensorDictSequential
+
+    from cc_torchrl.envs import action_scale
+    from cc_torchrl.modules import GaussianExploration, OrnsteinUhlenbeckExploration
+
     spec, scale = env.action_spec, action_scale(env)
     if cfg.get("exploration", "gaussian") == "ou":
         noise = OrnsteinUhlenbeckExploration(
@@ -115,12 +123,16 @@ class AlgorithmSpec:
         health: ``(loss, cfg) -> kwargs`` of :class:`~cc_torchrl.trainers.health.HealthMonitor`
             (SAC's entropy target and temperature bounds).
         target_updater: the soft target updater class.
+
+    ``loss_class``, ``make_actor`` and ``target_updater`` may be given as ``"module:attribute"``
+    (:data:`IMPORTED_FIELDS`), imported when first read: a spec file then imports no torch, and
+    ``cc-train --help`` or a compose-time error answers without it.
     """
 
     name: str
-    loss_class: type[ActorCriticLoss]
+    loss_class: type[ActorCriticLoss] | str
     config: type
-    make_actor: Callable = make_deterministic_actor
+    make_actor: Callable | str = "cc_torchrl.modules:make_deterministic_actor"
     acting_policy: Callable = _deterministic_acting
     parameter_groups: Callable[[ActorCriticLoss], dict] = _default_groups
     critic_loss_key: str = "loss_qvalue"
@@ -132,4 +144,12 @@ class AlgorithmSpec:
     rules: Callable = _no_rules
     env_rules: Callable = _no_env_rules
     health: Callable = _no_health
-    target_updater: type = ForeachSoftUpdate
+    target_updater: type | str = "cc_torchrl.objectives:ForeachSoftUpdate"
+
+    def __getattribute__(self, name: str):
+        value = object.__getattribute__(self, name)
+        if isinstance(value, str) and name in IMPORTED_FIELDS:  # "module:attribute": import it, once
+            module, attribute = value.split(":")
+            value = getattr(importlib.import_module(module), attribute)
+            object.__setattr__(self, name, value)
+        return value

@@ -8,7 +8,6 @@ from cc_torchrl.algorithms import register
 from cc_torchrl.algorithms.spec import AlgorithmSpec
 from cc_torchrl.configs.loss import LossConfig
 from cc_torchrl.configs.ranges import COUNT, NON_NEGATIVE, ranged
-from cc_torchrl.objectives import TD3Loss
 
 __all__ = ["TD3LossConfig", "TD3"]
 
@@ -24,6 +23,7 @@ class TD3LossConfig(LossConfig):
 
 #: TD3 (Fujimoto, van Hoof & Meger, 2018).
 TD3 = register(
-    AlgorithmSpec(name="td3", loss_class=TD3Loss, config=TD3LossConfig, noise_keys=("policy_noise", "noise_clip")),
+    AlgorithmSpec(name="td3", loss_class="cc_torchrl.objectives:TD3Loss", config=TD3LossConfig,
+                  noise_keys=("policy_noise", "noise_clip")),
     store=False,
 )

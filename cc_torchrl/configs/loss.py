@@ -6,8 +6,7 @@ from dataclasses import dataclass
 
 from omegaconf import MISSING
 
-from cc_torchrl.configs.ranges import COUNT, NON_NEGATIVE, OneOf, Range, ranged
-from cc_torchrl.objectives.common import LOSS_FUNCTIONS
+from cc_torchrl.configs.ranges import COUNT, NON_NEGATIVE, OneOf, Range, imported, ranged
 
 __all__ = ["LossConfig"]
 
@@ -25,7 +24,8 @@ class LossConfig:
 
     name: str = ranged(MISSING, OneOf(registered_names))  #: which loss: ddpg | td3 | sac | sd3 (or a registered one)
     gamma: float = ranged(0.99, Range(0, 1, high_open=True))  #: discount factor, in [0, 1)
-    loss_function: str = ranged("l2", OneOf(LOSS_FUNCTIONS))  #: critic distance: l2 | l1 | smooth_l1
+    #: critic distance: l2 | l1 | smooth_l1
+    loss_function: str = ranged("l2", OneOf(imported("cc_torchrl.objectives.common:LOSS_FUNCTIONS")))
     policy_delay: int = ranged(1, COUNT)  #: critic updates per actor (and target) update
     exploration_noise: float = ranged(0.1, NON_NEGATIVE)  #: Gaussian exploration std, fraction of the action scale
     #: n-step returns (TorchRL's MultiStep on each collected batch; the bootstrap discounted by gamma^n); 1: TD(0)

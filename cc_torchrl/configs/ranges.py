@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -9,7 +10,7 @@ from typing import Any
 
 from omegaconf import MISSING
 
-__all__ = ["Range", "OneOf", "Check", "ranged"]
+__all__ = ["Range", "OneOf", "Check", "ranged", "imported"]
 
 
 def _is_number(value: Any) -> bool:
@@ -88,6 +89,23 @@ class OneOf:
 
     def describe(self) -> str:
         return "one of " + ", ".join(repr(o) for o in self._options())
+
+
+def imported(path: str) -> Callable[[], tuple]:
+    """``"module:NAME"`` as a function returning ``tuple(NAME)``, imported on its first call: a schema
+    names the library's own list of options without importing the library (and torch) when the schema is
+    defined, so that ``cc-train --help`` and compose-time errors answer at once.
+
+    Examples:
+        >>> OneOf(imported("cc_torchrl.envs:VECTORIZATION")).describe()
+        "one of 'sync', 'async', 'serial', 'parallel'"
+    """
+    module, name = path.split(":")
+
+    def options() -> tuple:
+        return tuple(getattr(importlib.import_module(module), name))
+
+    return options
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,8 @@ OmegaConf does not run dataclass ``__post_init__`` on composition, so
 ranges, and then the keys that must agree with each other, before any work starts. The
 ``loss`` group's schemas live with their algorithms (:mod:`cc_torchrl.algorithms`); the choice
 lists come from the library (:data:`cc_torchrl.data.REPLAY_KINDS`,
-:data:`cc_torchrl.modules.ACTIVATIONS`, ...), not copies of it.
+:data:`cc_torchrl.modules.ACTIVATIONS`, ...), not copies of it, imported when a value is checked
+(:func:`~cc_torchrl.configs.ranges.imported`): defining the schemas imports no torch.
 
 Noise scales in the ``loss`` group (``policy_noise``, ``noise_clip``, ``exploration_noise``)
 are fractions of the action scale (half the range of each action dimension), as in the
@@ -29,10 +30,8 @@ from cc_torchrl.algorithms import RegistryView
 from cc_torchrl.configs.devices import device_problem
 from cc_torchrl.configs.errors import ConfigError  # noqa: F401 (importable from here, as before)
 from cc_torchrl.configs.loss import LossConfig
-from cc_torchrl.configs.ranges import COUNT, FRACTION, MAX_SEED, NON_NEGATIVE, POSITIVE, Check, OneOf, Range, ranged
-from cc_torchrl.data import COLLECTOR_KINDS, REPLAY_KINDS, STORAGE_KINDS
-from cc_torchrl.envs import VECTORIZATION
-from cc_torchrl.modules import ACTIVATIONS
+from cc_torchrl.configs.ranges import (COUNT, FRACTION, MAX_SEED, NON_NEGATIVE, POSITIVE, Check, OneOf, Range,
+                                      imported, ranged)
 
 __all__ = [
     "LossConfig",
@@ -70,14 +69,16 @@ class NetworkConfig:
         check=Check(lambda v: len(v) > 0 and all(COUNT(n) for n in v), "a non-empty list of integers >= 1"),
         factory=lambda: [256, 256],
     )
-    activation: str = ranged("relu", OneOf(tuple(ACTIVATIONS)))  #: relu | tanh | elu | gelu | silu
+    #: relu | tanh | elu | gelu | silu
+    activation: str = ranged("relu", OneOf(imported("cc_torchrl.modules:ACTIVATIONS")))
 
 
 @dataclass
 class ReplayConfig:
-    name: str = ranged("uniform", OneOf(REPLAY_KINDS))  #: uniform | prioritized
+    name: str = ranged("uniform", OneOf(imported("cc_torchrl.data:REPLAY_KINDS")))  #: uniform | prioritized
     size: int = ranged(1_000_000, COUNT)  #: capacity in transitions
-    storage: str = ranged("memory", OneOf(STORAGE_KINDS))  #: memory (LazyTensorStorage) | memmap
+    #: memory (LazyTensorStorage) | memmap
+    storage: str = ranged("memory", OneOf(imported("cc_torchrl.data:STORAGE_KINDS")))
     alpha: float = ranged(0.6, NON_NEGATIVE)  #: prioritization exponent (prioritized)
     beta: float = ranged(0.4, FRACTION)  #: importance-weight exponent at the start (prioritized)
     beta_end: float = ranged(1.0, FRACTION)  #: importance-weight exponent at the end, annealed linearly
@@ -93,7 +94,8 @@ class TargetUpdaterConfig:
 
 @dataclass
 class CollectorConfig:
-    name: str = ranged("sync", OneOf(COLLECTOR_KINDS))  #: sync (Collector) | multi_sync | async | ray
+    #: sync (Collector) | multi_sync | async | ray
+    name: str = ranged("sync", OneOf(imported("cc_torchrl.data:COLLECTOR_KINDS")))
     #: environment steps; null: env.default_frames
     total_frames: Optional[int] = ranged(None, Range(1, integer=True, optional=True))
     frames_per_batch: int = ranged(100, COUNT)  #: steps collected between two rounds of updates
@@ -102,7 +104,7 @@ class CollectorConfig:
     #: copies of the task each collector steps as one batch; optim.utd_ratio stays per collected frame
     num_envs: int = ranged(1, COUNT)
     #: how num_envs > 1 copies step: gymnasium's sync/async vector env, or TorchRL's serial/parallel env
-    vectorization: str = ranged("sync", OneOf(VECTORIZATION))
+    vectorization: str = ranged("sync", OneOf(imported("cc_torchrl.envs:VECTORIZATION")))
     #: updates between two pushes of the policy weights to the workers (multi_sync, async, ray)
     sync_every: int = ranged(1, COUNT)
     #: ray: the cluster to join (ray.init's address: auto, ray://<head>:10001); null: a local Ray instance
@@ -134,6 +136,9 @@ class LoggerConfig:
 class EvalConfig:
     every: int = ranged(2_000, COUNT)  #: frames between evaluations, >= collector.frames_per_batch
     episodes: int = ranged(5, Range(0, integer=True))  #: episodes per evaluation; 0 turns evaluation off
+    #: film the first episode of each evaluation: videos/eval_frames_<N>.mp4, also handed to a TensorBoard or W&B
+    #: logger (pip install 'cc_torchrl[video]'; MuJoCo tasks render headless with MUJOCO_GL=egl)
+    video: bool = False
 
 
 @dataclass

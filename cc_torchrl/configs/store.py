@@ -47,10 +47,12 @@ def _user_groups() -> str:
     if hydra is None:
         return ""
 
-    def chosen(group: str) -> bool:
-        return group != "hydra" and not group.startswith(("hydra/", SCHEMA_GROUP))
-
-    return hydra.format_config_groups(chosen, compact=True)
+    # the top-level groups only, as Hydra's own listing would show them (which walks every nested group, the
+    # schemas' and Hydra's, and takes seconds)
+    loader = hydra.config_loader
+    groups = sorted(g for g in loader.list_groups("") if g not in ("hydra", SCHEMA_GROUP))
+    return "".join(f"{g}: {', '.join(sorted(loader.get_group_options(g)))}\n" for g in groups
+                   if loader.get_group_options(g))
 
 
 def register_configs() -> None:
