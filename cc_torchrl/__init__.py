@@ -14,6 +14,7 @@ _EXPORTS = {
     "TD3Loss": "cc_torchrl.objectives",
     "SACLoss": "cc_torchrl.objectives",
     "SD3Loss": "cc_torchrl.objectives",
+    "load_agent": "cc_torchrl.agent",
 }
 
 __all__ = [*_EXPORTS, "__version__"]

@@ -50,14 +50,15 @@ from cc_torchrl.data import (MULTIPROCESS_COLLECTORS, NStepTransitions, anneal_p
                              make_replay_buffer)
 from cc_torchrl.envs import check_env, env_spec, make_env, observation_stats
 from cc_torchrl.trainers.builders import build_loss, build_optimizers, build_policy, build_target_updater
-from cc_torchrl.trainers.checkpoint import CheckpointDamaged, load_checkpoint, save_checkpoint
+from cc_torchrl.trainers.checkpoint import (CheckpointDamaged, best_checkpoint, load_checkpoint, read_manifest,
+                                            remove_best, save_best, save_checkpoint)
 from cc_torchrl.trainers.evaluation import evaluate, mean_std
 from cc_torchrl.trainers.faults import (EnvCrashError, NonFiniteDataError, OutputError, WorkerDiedError, WorkerEnvGuard,
                                         RayActorDied, WorkerWatch, env_call, env_error_in, find_non_finite,
                                         worker_env_error)
 from cc_torchrl.trainers.health import HealthMonitor
-from cc_torchrl.trainers.outputs import (check_logger, make_logger, plot_curve, segment_summary, trim_csv_logs,
-                                         write_json, writing)
+from cc_torchrl.trainers.outputs import (check_logger, check_video_logger, make_logger, plot_curve, segment_summary,
+                                         takes_videos, trim_csv_logs, write_json, writing)
 from cc_torchrl.trainers.progress import Progress
 from cc_torchrl.trainers.resume import check_frames_left, check_resume, resume_point
 from cc_torchrl.trainers.run_state import RunState
@@ -106,7 +107,7 @@ class Run:
     """
 
     def __init__(self, cfg, run_dir: Path, state: RunState, *, env, eval_env, policy, buffer, total: int,
-                 resumed_from: Path | None, device) -> None:
+                 resumed_from: Path | None, device, frame_shape: tuple[int, int, int] | None = None) -> None:
         self.cfg, self.run_dir, self.state, self.device = cfg, run_dir, state, device
         # the collector's environments track episode starts (is_init) where the policy reads them
         self.episode_starts = reads_episode_starts(policy)
@@ -131,6 +132,13 @@ class Run:
         self.next_eval = (frames // every_eval + 1) * every_eval if cfg.eval.episodes > 0 else math.inf
         self.next_ckpt = (frames // every_ckpt + 1) * every_ckpt if every_ckpt > 0 else math.inf
         self.next_log = frames + cfg.logger.every
+        self.best_return = self._best_so_far(resumed_from is not None)
+        self.video = None  # eval.video: films the first episode of each evaluation
+        if frame_shape is not None:
+            from cc_torchrl.video import EpisodeRecorder
+
+            logger = self.logger if takes_videos(cfg.logger.name) else None
+            self.video = EpisodeRecorder(eval_env, frame_shape, logger=logger)
 
     # -- the loop ------------------------------------------------------------------------------
 
@@ -289,13 +297,54 @@ class Run:
     def evaluate(self) -> None:
         """``eval.episodes`` deterministic episodes; their mean and spread join the curve and the logs."""
         state = self.state
-        returns = evaluate(self.eval_env, self.policy, self.cfg.eval.episodes, max_steps=self.max_steps)
+        around = None
+        if self.video is not None:  # the first episode, filmed: videos/eval_frames_<N>.mp4
+            videos = self.run_dir / "videos"
+            with writing("videos/", self.last_ckpt):
+                videos.mkdir(exist_ok=True)
+            film = self.video.recording(videos / f"eval_frames_{state.frames:012d}.mp4", step=state.frames)
+
+            def around(episode):
+                return film if episode == 0 else None
+
+        with writing("a video", self.last_ckpt) if around is not None else contextlib.nullcontext():
+            returns = evaluate(self.eval_env, self.policy, self.cfg.eval.episodes, max_steps=self.max_steps,
+                               around=around)
         mean, std = mean_std(returns)
         state.curve.append((state.frames, mean, std))
         if self.logger is not None:
             with writing("the logs", self.last_ckpt):
                 self.logger.log_scalar("eval/return_mean", mean, step=state.frames)
                 self.logger.log_scalar("eval/return_std", std, step=state.frames)
+        if math.isfinite(mean) and mean > self.best_return:
+            with writing("the best checkpoint", self.last_ckpt):
+                save_best(self.run_dir, state.frames, mean, state.state_dict())
+            self.best_return = mean
+
+    def _best_so_far(self, resumed: bool) -> float:
+        """The return of the best checkpoint a resumed run has (a new run drops an earlier run's)."""
+        if not resumed:
+            with writing("the checkpoints", self.last_ckpt):
+                remove_best(self.run_dir)
+            return -math.inf
+        path = best_checkpoint(self.run_dir)
+        try:
+            value = read_manifest(path).get("eval_return") if path is not None else None
+        except CheckpointDamaged:
+            value = None
+        return float(value) if isinstance(value, (int, float)) else -math.inf
+
+    def _best_summary(self) -> dict | None:
+        """``summary.json``'s ``best_checkpoint``: its folder (relative to the run), frames and return."""
+        path = best_checkpoint(self.run_dir)
+        if path is None:
+            return None
+        try:
+            manifest = read_manifest(path)
+        except CheckpointDamaged:
+            return None
+        return {"path": str(path.relative_to(self.run_dir)), "frames": int(manifest["frames"]),
+                "eval_return": manifest.get("eval_return")}
 
     def checkpoint_when_due(self) -> None:
         if self.state.frames >= self.next_ckpt:
@@ -343,6 +392,8 @@ class Run:
             "eval_return_mean": final[1],
             "eval_return_std": final[2],
             "best_eval_return": max((c[1] for c in state.curve), default=math.nan),
+            # checkpoints/best: the state of that evaluation (load_agent(run_dir, checkpoint="best"))
+            "best_checkpoint": self._best_summary(),
             "resumed_from_frames": state.resumed_from,
             # every segment of the run: a resumed run adds one per resume
             "segments": state.segments,
@@ -453,6 +504,20 @@ def _env_kwargs(cfg: DictConfig, track_episode_starts: bool = False) -> dict:
     )
 
 
+def _check_video(cfg: DictConfig) -> tuple[int, int, int] | None:
+    """``eval.video=true`` (with evaluations): the frame shape, once the task is known to render and the video
+    writer (and the logger's, for TensorBoard and W&B) to be installed; ``None`` otherwise."""
+    if not cfg.eval.get("video", False) or cfg.eval.episodes == 0:
+        return None
+    from cc_torchrl.video import VideoError, check_video
+
+    check_video_logger(cfg.logger.name)
+    try:
+        return check_video(cfg.env.name, "eval.video=true")
+    except VideoError as err:
+        raise ConfigError(str(err)) from None
+
+
 def reads_episode_starts(policy) -> bool:
     """Whether a module of ``policy`` resets on TorchRL's episode-start flag (it has an ``is_init_key``,
     as TorchRL's and this package's Ornstein-Uhlenbeck modules do): the environments then carry an
@@ -487,6 +552,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
         log.info("cudagraphs=true on %s: the update runs uncaptured (CUDA graphs need a CUDA device), with its "
                  "non-finite check after each collector batch", device)
     check_env(cfg.env.name)
+    frame_shape = _check_video(cfg)
     total = total_frames_of(cfg)
     resume_from, saved = None, None
     if cfg.resume:
@@ -498,7 +564,8 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
     stats = saved.get("observation_stats") if saved is not None else None
     env = make_env(cfg.env.name, seed=cfg.seed, observation_stats=stats, **_env_kwargs(cfg))
     stats = observation_stats(env)
-    eval_env = make_env(cfg.env.name, seed=cfg.seed + 10_000, observation_stats=stats, **_env_kwargs(cfg))
+    eval_env = make_env(cfg.env.name, seed=cfg.seed + 10_000, observation_stats=stats,
+                        render_mode="rgb_array" if frame_shape is not None else None, **_env_kwargs(cfg))
     check_with_env(cfg, env)
 
     if cfg.replay.storage == "memmap":  # scratch files of an earlier process; a checkpoint holds its own copy
@@ -545,5 +612,5 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
             trim_csv_logs(run_dir / "logs", state.frames)
         log.info("resuming from %s (%d frames)", resume_from, state.frames)
     run = Run(cfg, run_dir, state, env=env, eval_env=eval_env, policy=policy, buffer=buffer, total=total,
-              resumed_from=resume_from, device=device)
+              resumed_from=resume_from, device=device, frame_shape=frame_shape)
     return run.run()

@@ -15,7 +15,8 @@ from omegaconf import DictConfig
 from cc_torchrl.configs.errors import ConfigError
 from cc_torchrl.trainers.faults import OutputError
 
-__all__ = ["check_logger", "make_logger", "write_json", "plot_curve", "trim_csv_logs", "writing", "segment_summary"]
+__all__ = ["check_logger", "check_video_logger", "takes_videos", "make_logger", "write_json", "plot_curve",
+           "trim_csv_logs", "writing", "segment_summary"]
 
 
 _LOGGER_PACKAGES = {"tensorboard": "tensorboard", "wandb": "wandb"}
@@ -25,6 +26,25 @@ def check_logger(name: str) -> None:
     package = _LOGGER_PACKAGES.get(name)
     if package is not None and importlib.util.find_spec(package) is None:
         raise ConfigError(f"logger={name} needs the {package} package: pip install 'cc_torchrl[{name}]'.")
+
+
+def takes_videos(name: str) -> bool:
+    """Whether the logger ``name`` takes videos (TorchRL's ``log_video``: TensorBoard, W&B); the CSV logger's
+    videos are the MP4 files under ``videos/``."""
+    return name in ("tensorboard", "wandb")
+
+
+def check_video_logger(name: str) -> None:
+    """``eval.video=true`` with a logger that takes videos: TorchRL hands them to TensorBoard and W&B through
+    moviepy (TensorBoard's writer through ``moviepy.editor``, which moviepy 2 removed)."""
+    if not takes_videos(name):
+        return
+    if importlib.util.find_spec("moviepy") is None or (
+            name == "tensorboard" and importlib.util.find_spec("moviepy.editor") is None):
+        version = "moviepy<2" if name == "tensorboard" else "moviepy"
+        raise ConfigError(f"eval.video=true with logger={name} hands each video to {name} through {version}, which "
+                          f"is not installed; expected it installed (pip install '{version}'), or logger=csv (the MP4 "
+                          "files under videos/ only).")
 
 
 def make_logger(cfg: DictConfig, run_dir: Path):

@@ -10,7 +10,8 @@ from cc_torchrl.trainers.loop import ConfigError, train
 from tests.conftest import compose_config, tiny
 
 SUMMARY_KEYS = {"frames", "wall_time_s", "fps", "eval_return_mean", "eval_return_std", "best_eval_return",
-                "resumed_from_frames", "segments", "seed", "seeds", "health_warnings", "loss", "env", "phase_seconds"}
+                "best_checkpoint", "resumed_from_frames", "segments", "seed", "seeds", "health_warnings", "loss", "env",
+                "phase_seconds"}
 
 
 def check_run(run_dir, loss, frames=300, resumed_from=0):
