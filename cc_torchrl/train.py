@@ -436,6 +436,8 @@ def _help_request(argv: list[str]) -> tuple[list[str], bool] | None:
 def main() -> None:
     """``cc-train``: Hydra's command line, every user error in one line and its exit status (see the
     module docstring); ``HYDRA_FULL_ERROR=1`` shows the whole error instead."""
+    _PREVIOUS.clear()  # an earlier call's, where main() runs more than once in one process (the tests)
+    _SWEEP.clear()
     request = _help_request(sys.argv[1:])
     if request is not None:
         try:

@@ -1,31 +1,24 @@
-"""cc-train as a user types it: a run, a joblib sweep, a bad override, the multi-process collector."""
+"""cc-train as a user types it: a run, a joblib sweep, a bad override, the multi-process collector.
+
+In this process (:func:`tests.cli.cc_train`) but for the joblib sweeps, the collector workers and the
+``cc-train`` script, which run in a process of their own."""
 
 import dataclasses
 import json
-import os
 import re
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
 
+from tests.cli import cc_train, cc_train_process, run_process
 from tests.conftest import tiny
-
-
-def cc_train(*args, cwd, check=True, env=None):
-    env = {**os.environ, "HYDRA_FULL_ERROR": "0", "OMP_NUM_THREADS": "1", **(env or {})}
-    cmd = [sys.executable, "-m", "cc_torchrl.train", *args]
-    result = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
-    if check:
-        assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
-    return result
 
 
 def test_cli_run_writes_its_results(tmp_path):
     run_dir = tmp_path / "run"
-    cc_train(*tiny(["collector.total_frames=150"]), f"hydra.run.dir={run_dir}", cwd=tmp_path)
+    cc_train(*tiny(["collector.total_frames=150"]), f"hydra.run.dir={run_dir}", cwd=tmp_path, check=True)
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["frames"] == 150 and summary["loss"] == "sac"
     assert (run_dir / ".hydra" / "config.yaml").exists(), "the resolved config is saved"
@@ -37,15 +30,15 @@ def test_joblib_multirun(tmp_path):
     # 50 random frames, so that the 100-frame runs also learn (validation refuses runs that cannot)
     overrides = [o for o in tiny(["collector.total_frames=100", "collector.init_random_frames=50", "eval.episodes=0",
                                   "checkpoint.every=0"]) if not o.startswith("loss=")]
-    cc_train("-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "loss=td3,sac", "seed=0,1",
-             *overrides, f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    cc_train_process("-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "loss=td3,sac", "seed=0,1",
+                     *overrides, f"hydra.sweep.dir={sweep}", cwd=tmp_path, check=True)
     summaries = [json.loads(p.read_text()) for p in sorted(sweep.glob("*/summary.json"))]
     assert sorted((s["loss"], s["seed"]) for s in summaries) == [("sac", 0), ("sac", 1), ("td3", 0), ("td3", 1)]
 
 
 @pytest.mark.parametrize("override", ["optim.lrr=1", "loss=sd4"])
 def test_bad_override_fails_without_running(tmp_path, override):
-    result = cc_train(override, f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path, check=False)
+    result = cc_train(override, f"hydra.run.dir={tmp_path / 'run'}", cwd=tmp_path)
     assert result.returncode != 0
     assert not (tmp_path / "run" / "summary.json").exists()
 
@@ -58,8 +51,8 @@ def test_worker_collectors_and_a_clean_console(tmp_path, collector):
     """HalfCheetah in two worker processes: the console (not a terminal here) holds plain lines, none of
     the dependencies' chatter, and ends with the result."""
     run_dir = tmp_path / "run"
-    result = cc_train(*tiny([*collector, "collector.num_workers=2", "collector.total_frames=200",
-                             "env=halfcheetah"], "td3"), f"hydra.run.dir={run_dir}", cwd=tmp_path)
+    result = cc_train_process(*tiny([*collector, "collector.num_workers=2", "collector.total_frames=200",
+                                     "env=halfcheetah"], "td3"), f"hydra.run.dir={run_dir}", cwd=tmp_path, check=True)
     assert json.loads((run_dir / "summary.json").read_text())["frames"] == 200
     console = result.stdout + result.stderr
     for chatter in ("\x1b[", "[torchrl][INFO]", "settotalmass", "FutureWarning", "Warning:"):
@@ -124,12 +117,11 @@ def test_compose_errors_are_one_line(override, message):
 
 def test_a_compose_error_exits_2_in_one_line(tmp_path):
     run = tmp_path / "run"
-    result = cc_train("optim.lr=fast", f"hydra.run.dir={run}", cwd=tmp_path, check=False)
+    result = cc_train("optim.lr=fast", f"hydra.run.dir={run}", cwd=tmp_path)
     assert result.returncode == 2
     assert result.stderr.splitlines() == ["cc-train: error: " + COMPOSE_ERRORS[0][1]]
     assert not run.exists(), "nothing is written"
-    full = cc_train("env=pendulm", f"hydra.run.dir={run}", cwd=tmp_path, check=False,
-                    env={"HYDRA_FULL_ERROR": "1"})
+    full = cc_train("env=pendulm", f"hydra.run.dir={run}", cwd=tmp_path, env={"HYDRA_FULL_ERROR": "1"})
     assert full.returncode == 1 and "Traceback (most recent call last)" in full.stderr
     assert "Could not find 'env/pendulm'" in full.stderr
 
@@ -140,7 +132,7 @@ def test_schemas_are_not_options(tmp_path):
     repo = ConfigStore.instance().repo
     groups = [g for g in repo if g not in ("schema", "hydra") and isinstance(repo[g], dict)]
     assert not [g for g in groups for name in repo[g] if name.startswith("base_")]
-    text = cc_train("--help", cwd=tmp_path).stdout
+    text = cc_train("--help", cwd=tmp_path, check=True).stdout
     groups = [line.split(":")[0] for line in text.split("== Config ==")[0].splitlines() if ": " in line]
     assert {"env", "loss", "experiment"} <= set(groups) and not [g for g in groups if g.startswith(("schema", "hydra"))]
 
@@ -151,9 +143,11 @@ SWEEP = [o for o in tiny(["collector.total_frames=100", "collector.init_random_f
 
 @pytest.mark.parametrize("launcher", ["basic", "joblib"])
 def test_a_failing_job_does_not_stop_the_sweep(tmp_path, launcher):
+    """The basic launcher runs the jobs in this process; joblib's, in worker processes."""
     sweep = tmp_path / "sweep"
-    result = cc_train("-m", f"hydra/launcher={launcher}", "loss=td3", "optim.lr=-1,1e-3", *SWEEP,
-                      f"hydra.sweep.dir={sweep}", cwd=tmp_path, check=False)
+    run = cc_train if launcher == "basic" else cc_train_process
+    result = run("-m", f"hydra/launcher={launcher}", "loss=td3", "optim.lr=-1,1e-3", *SWEEP,
+                 f"hydra.sweep.dir={sweep}", cwd=tmp_path)
     assert result.returncode == 2, result.stderr[-3000:]
     assert json.loads((sweep / "1" / "summary.json").read_text())["frames"] == 100, "the job after the failed one ran"
     assert not (sweep / "0" / "summary.json").exists()
@@ -168,7 +162,7 @@ def test_a_failing_job_does_not_stop_the_sweep(tmp_path, launcher):
 def test_a_failing_job_is_reported_in_the_default_timestamped_sweep_dir(tmp_path):
     """``multirun/${now:...}``: the jobs end seconds after the sweep starts, and their records must still be
     found where the sweep began (the directory is not resolved again at each job's end)."""
-    result = cc_train("-m", "loss=td3", "optim.lr=1e-3,-1", *SWEEP, cwd=tmp_path, check=False)
+    result = cc_train("-m", "loss=td3", "optim.lr=1e-3,-1", *SWEEP, cwd=tmp_path)
     assert result.returncode == 2, result.stderr[-3000:]
     lines = [line for line in result.stderr.splitlines() if line.startswith("cc-train: ")]
     assert lines[-1] == "cc-train: error: 1 of 2 sweep jobs failed (job 1); exit 2, the first failed job's."
@@ -200,14 +194,12 @@ gym.register("MyEnv-v0", entry_point="gymnasium.envs.classic_control.pendulum:Pe
 
 
 def test_a_local_environment_module_with_the_cc_train_script(tmp_path):
+    """The console script itself, without this checkout on its path: the module is found in the current directory."""
     (tmp_path / "mymod.py").write_text(MYMOD)
     script = Path(sys.executable).with_name("cc-train")
     run = tmp_path / "run"
-    env = {**os.environ, "HYDRA_FULL_ERROR": "0", "OMP_NUM_THREADS": "1"}
-    env.pop("PYTHONPATH", None)
-    result = subprocess.run([str(script), *tiny(["collector.total_frames=150", "eval.episodes=0",
-                                                 "checkpoint.every=0"], "td3"),
-                             "env.name=mymod:MyEnv-v0", f"hydra.run.dir={run}"],
-                            cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    result = run_process([str(script), *tiny(["collector.total_frames=150", "eval.episodes=0", "checkpoint.every=0"],
+                                              "td3"), "env.name=mymod:MyEnv-v0", f"hydra.run.dir={run}"],
+                         cwd=tmp_path, env={"PYTHONPATH": None})
     assert result.returncode == 0, result.stderr[-3000:]
     assert json.loads((run / "summary.json").read_text())["env"] == "mymod:MyEnv-v0"
