@@ -20,6 +20,7 @@ from __future__ import annotations
 import contextlib
 import importlib.util
 import os
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -80,14 +81,17 @@ def check_video(env_name: str, what: str = "video") -> tuple[int, int, int]:
     _headless_pygame()
     env = None
     try:
-        env = gym.make(spec, render_mode="rgb_array", disable_env_checker=True)
-        env.reset(seed=0)
-        frame = env.render()
+        with warnings.catch_warnings():  # a back-end that fails warns too (GLFW without a display): the error says it
+            warnings.simplefilter("ignore")
+            env = gym.make(spec, render_mode="rgb_array", disable_env_checker=True)
+            env.reset(seed=0)
+            frame = env.render()
     except gym.error.DependencyNotInstalled as err:
         raise VideoError(f"{what} renders env.name={env_name!r}, which needs a package that is not installed "
                          f"({_one_line(err)[:200]}); expected it installed: {VIDEO_EXTRA}.") from None
     except Exception as err:  # noqa: BLE001 - whatever the renderer raises, named in one line
         reason = f"{type(err).__name__}: {_one_line(err)[:200]}"
+        _release_quietly(err)
         if mujoco:
             gl = os.environ.get("MUJOCO_GL")
             raise VideoError(f"{what} renders env.name={env_name!r} with MuJoCo, which cannot render here with "
@@ -97,13 +101,31 @@ def check_video(env_name: str, what: str = "video") -> tuple[int, int, int]:
                          "whose render_mode='rgb_array' returns images.") from None
     finally:
         if env is not None:
-            with contextlib.suppress(Exception):
+            with contextlib.suppress(Exception), warnings.catch_warnings():
+                warnings.simplefilter("ignore")
                 env.close()
     shape = np.shape(frame)
     if len(shape) != 3 or shape[-1] != 3:
         raise VideoError(f"{what}: env.name={env_name!r} renders frames of shape {shape}; expected (height, width, 3) "
                          "RGB images.")
     return tuple(int(n) for n in shape)
+
+
+def _release_quietly(err: BaseException) -> None:
+    """Free what a failed renderer left in ``err``'s frames now, without the message its ``__del__`` would print
+    (gymnasium's MuJoCo viewer, half-built, raises there: a second, misleading line)."""
+    import gc
+    import sys
+    import traceback
+
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda unraisable: None
+    try:
+        traceback.clear_frames(err.__traceback__)
+        err.__traceback__ = None
+        gc.collect()
+    finally:
+        sys.unraisablehook = hook
 
 
 def render_fps(env, default: int = 30) -> int:
