@@ -4,21 +4,12 @@ import pytest
 import torch
 from torchrl.objectives import SoftUpdate
 
-from cc_torchrl.objectives import DDPGLoss, SACLoss, SD3Loss, TD3Loss
+from cc_torchrl.objectives import DDPGLoss, SD3Loss, TD3Loss
 from tests.objectives.contract import seeded
-from tests.objectives.helpers import SPEC, critics, deterministic_actor, make_batch, stochastic_actor
+from tests.objectives.helpers import make_batch
+from tests.trainers.helpers import make_loss
 
 TERMS = ("loss_actor", "loss_qvalue", "loss_value", "loss_alpha")
-
-
-def make_loss(name: str, seed: int):
-    if name == "ddpg":
-        return DDPGLoss(deterministic_actor(seed=seed), critics(1, seed=seed + 1)[0])
-    if name == "td3":
-        return TD3Loss(deterministic_actor(seed=seed), critics(2, seed=seed + 1), action_spec=SPEC)
-    if name == "sac":
-        return SACLoss(stochastic_actor(seed=seed), critics(2, seed=seed + 1), action_spec=SPEC, alpha_init=0.5)
-    return SD3Loss(deterministic_actor(seed=seed), critics(1, seed=seed + 1)[0], action_spec=SPEC, num_samples=4)
 
 
 def terms(loss, batch):
@@ -35,7 +26,7 @@ def assert_same(a, b):
 @pytest.fixture(params=["ddpg", "td3", "sac", "sd3"])
 def pair(request):
     """Two losses with different weights, each with a target updater, both run once (caches filled)."""
-    losses = [make_loss(request.param, seed) for seed in (0, 10)]
+    losses = [make_loss(request.param, seed, alpha_init=0.5) for seed in (0, 10)]
     for loss in losses:
         SoftUpdate(loss, tau=0.5)
         terms(loss, make_batch())
@@ -69,7 +60,7 @@ def test_dtype_and_device_moves_drop_the_held_tensors(pair, request):
     loss, _ = pair
     loss.double()
     name = request.node.callspec.params["pair"]
-    fresh = make_loss(name, 0).double()
+    fresh = make_loss(name, 0, alpha_init=0.5).double()
     SoftUpdate(fresh, tau=0.5)
     batch = make_batch(seed=4).double()
     out = terms(loss, batch)

@@ -1,8 +1,9 @@
-"""Checkpoints are atomic, complete and verified; SIGKILL then resume=true loses nothing beyond the last one;
-a damaged checkpoint is skipped for the newest intact one; SIGTERM and SIGINT write a final checkpoint and exit
-cleanly, between updates."""
+"""Checkpoints are atomic and complete; SIGKILL then resume=true loses nothing beyond the last one; SIGTERM and
+SIGINT write a final checkpoint and exit cleanly, between updates. (Resuming, damaged checkpoints included:
+``tests/test_resume.py``.)
 
-import hashlib
+The signals reach cc-train in a process of its own; the resume after SIGKILL runs in this one."""
+
 import importlib.util
 import json
 import os
@@ -17,13 +18,12 @@ import pytest
 import torch
 from tensordict import TensorDict
 
-from cc_torchrl.configs.schema import ConfigError
 from cc_torchrl.data import make_replay_buffer
-from cc_torchrl.trainers.checkpoint import (CHECKPOINT_DIR, CheckpointDamaged, latest_checkpoint, load_checkpoint,
-                                            read_state, save_checkpoint, verify_checkpoint)
+from cc_torchrl.trainers.checkpoint import (CHECKPOINT_DIR, latest_checkpoint, load_checkpoint, read_state,
+                                            save_checkpoint)
 from cc_torchrl.trainers.loop import train
+from tests.cli import cc_train, cc_train_cmd, cli_env
 from tests.conftest import compose_config, tiny
-from tests.reliability.helpers import cc_train_cmd, cli_env, run_cc_train
 
 
 def buffer_with(n):
@@ -115,7 +115,7 @@ def test_sigkill_then_resume_loses_nothing_beyond_the_last_checkpoint(tmp_path):
     assert len(rb) == frames, "the replay buffer is not all in the checkpoint"
     assert state["update"]["num_updates"] == max(frames - 100, 0), "one update per frame after the warm-up"
 
-    result = run_cc_train(*args, "resume=true", cwd=tmp_path)
+    result = cc_train(*args, "resume=true", cwd=tmp_path)
     assert result.returncode == 0, result.stderr[-3000:]
     summary = json.loads((run / "summary.json").read_text())
     assert summary["resumed_from_frames"] == frames and summary["frames"] == 600
@@ -165,25 +165,6 @@ def test_sigterm_and_sigint_write_a_final_checkpoint_and_exit_cleanly(tmp_path, 
     assert not (run / "summary.json").exists(), "an interrupted run is not a finished one"
 
 
-def test_resume_with_other_model_settings_is_refused(tmp_path):
-    train(compose_config(tiny(["collector.total_frames=150", "eval.episodes=0"], "td3")), tmp_path)
-    before = names(tmp_path), (tmp_path / "summary.json").read_text()
-    with pytest.raises(ConfigError) as caught:
-        train(compose_config(tiny(["resume=true", "optim.batch_size=64"], "td3")), tmp_path)
-    assert str(caught.value) == (
-        f"resume=true with optim.batch_size=64, but {tmp_path / CHECKPOINT_DIR / 'frames_000000000150'} was trained "
-        "with optim.batch_size=32; expected the same value (on resume only the learning rates, optim.max_grad_norm, "
-        "optim.utd_ratio, env.reward_scale, the budget and the collector, eval, logger, checkpoint, health, device, "
-        "compile and cudagraphs settings may change).")
-    assert (names(tmp_path), (tmp_path / "summary.json").read_text()) == before
-
-
-def tiny_run(tmp_path, *overrides, loss="td3"):
-    run = tmp_path / "run"
-    args = [*tiny(["eval.episodes=0", *overrides], loss), f"hydra.run.dir={run}"]
-    return run, args
-
-
 def test_a_checkpoint_holds_the_transitions_not_the_capacity(tmp_path):
     sizes = {}
     for capacity in (1000, 1_000_000):
@@ -194,108 +175,6 @@ def test_a_checkpoint_holds_the_transitions_not_the_capacity(tmp_path):
         sizes[capacity] = sum(p.stat().st_size for p in replay.rglob("*") if p.is_file())
     # the same but for the digits of the capacity in replay.json; ~50 bytes per Pendulum transition
     assert abs(sizes[1_000_000] - sizes[1000]) < 10 and sizes[1000] < 150 * 100, sizes
-
-
-def corrupt(path, how):
-    if how == "truncated":
-        with open(path, "r+b") as f:
-            f.truncate(path.stat().st_size // 2)
-    else:  # same size, other bytes
-        data = bytearray(path.read_bytes())
-        data[len(data) // 2] ^= 0xFF
-        path.write_bytes(bytes(data))
-
-
-@pytest.mark.parametrize("victim, how", [("state.pt", "truncated"), ("replay/data/transitions/observation.memmap",
-                                                                          "truncated"),
-                                          ("replay/data/transitions/next/reward.memmap", "flipped")])
-def test_resume_falls_back_to_the_newest_intact_checkpoint(tmp_path, victim, how):
-    run, args = tiny_run(tmp_path, "collector.total_frames=300", "checkpoint.every=100")
-    args = [a for a in args if not a.startswith("collector.total_frames")]
-    first = run_cc_train(*args, "collector.total_frames=300", cwd=tmp_path)
-    assert first.returncode == 0, first.stderr[-2000:]
-    assert names(run) == ["frames_000000000200", "frames_000000000300"]
-    newest = run / CHECKPOINT_DIR / "frames_000000000300"
-    corrupt(newest / victim, how)
-    result = run_cc_train(*args, "collector.total_frames=400", "resume=true", cwd=tmp_path)
-    assert result.returncode == 0, result.stderr[-2000:]
-    warnings = [line for line in (result.stdout + result.stderr).splitlines() if "is damaged" in line]
-    assert len(warnings) == 1 and victim in warnings[0], warnings
-    assert warnings[0].endswith(f"falling back to the older {run / CHECKPOINT_DIR / 'frames_000000000200'}")
-    summary = json.loads((run / "summary.json").read_text())
-    assert (summary["resumed_from_frames"], summary["frames"]) == (200, 400)
-
-
-def test_resume_refuses_when_no_checkpoint_is_intact(tmp_path):
-    run, args = tiny_run(tmp_path, "collector.total_frames=150", "checkpoint.every=0", "checkpoint.keep=1")
-    assert run_cc_train(*args, cwd=tmp_path).returncode == 0
-    expected = json.loads((latest_checkpoint(run) / "manifest.json").read_text())["files"]["replay/replay.json"]
-    corrupt(latest_checkpoint(run) / "replay" / "replay.json", "truncated")
-    before = (run / "summary.json").read_text()
-    result = run_cc_train(*args, "resume=true", cwd=tmp_path)
-    assert result.returncode == 2
-    lines = [line for line in result.stderr.splitlines() if line.startswith("cc-train")]
-    assert lines == [f"cc-train: error: resume=true but no checkpoint in {run / CHECKPOINT_DIR} is intact (the "
-                     f"newest, frames_000000000150: replay/replay.json is {expected['bytes'] // 2} bytes, expected "
-                     f"{expected['bytes']}); "
-                     "expected a checkpoint that matches its manifest (or resume=false to start over)."]
-    assert "Traceback" not in result.stdout + result.stderr
-    assert (run / "summary.json").read_text() == before
-
-
-class _Payload:
-    def __reduce__(self):
-        return (os.system, (f"touch {self.marker}",))
-
-
-def test_a_crafted_state_file_runs_nothing(tmp_path):
-    """A state.pt that would run a command when unpickled, with a manifest that matches it: refused, not run."""
-    run, args = tiny_run(tmp_path, "collector.total_frames=150", "checkpoint.every=0")
-    assert run_cc_train(*args, cwd=tmp_path).returncode == 0
-    path = latest_checkpoint(run)
-    marker = tmp_path / "pwned"
-    payload = _Payload()
-    payload.marker = marker
-    torch.save({"frames": 150, "x": payload}, path / "state.pt")
-    manifest = json.loads((path / "manifest.json").read_text())
-    manifest["files"]["state.pt"] = {"bytes": (path / "state.pt").stat().st_size,
-                                     "sha256": hashlib.sha256((path / "state.pt").read_bytes()).hexdigest()}
-    (path / "manifest.json").write_text(json.dumps(manifest))
-    result = run_cc_train(*args, "resume=true", cwd=tmp_path)
-    assert result.returncode == 2, result.stderr[-2000:]
-    lines = [line for line in result.stderr.splitlines() if line.startswith("cc-train")]
-    assert len(lines) == 1 and lines[0].startswith(
-        f"cc-train: error: resume=true but {path} cannot be read (state.pt does not load as plain tensors and values")
-    assert not marker.exists(), "the crafted state file ran a command"
-    with pytest.raises(CheckpointDamaged):
-        read_state(path)
-
-
-def test_a_final_checkpoint_unless_turned_off_and_a_finished_run_extends(tmp_path):
-    run, args = tiny_run(tmp_path, "checkpoint.every=0")
-    assert run_cc_train(*args, "collector.total_frames=150", cwd=tmp_path).returncode == 0
-    assert names(run) == ["frames_000000000150"]
-    verify_checkpoint(run / CHECKPOINT_DIR / "frames_000000000150")
-    result = run_cc_train(*args, "collector.total_frames=250", "resume=true", cwd=tmp_path)
-    assert result.returncode == 0, result.stderr[-2000:]
-    summary = json.loads((run / "summary.json").read_text())
-    assert (summary["resumed_from_frames"], summary["frames"]) == (150, 250)
-    assert [(s["from_frames"], s["to_frames"]) for s in summary["segments"]] == [(0, 150), (150, 250)]
-    off = tmp_path / "off"
-    train(compose_config(tiny(["collector.total_frames=150", "eval.episodes=0", "checkpoint.every=0",
-                               "checkpoint.final=false"], "td3")), off)
-    assert not (off / CHECKPOINT_DIR).exists()
-
-
-def test_a_resume_that_would_overshoot_total_frames_is_refused(tmp_path):
-    run, args = tiny_run(tmp_path, "checkpoint.every=0")
-    assert run_cc_train(*args, "collector.total_frames=150", cwd=tmp_path).returncode == 0
-    result = run_cc_train(*args, "collector.total_frames=300", "collector.frames_per_batch=100", "resume=true",
-                          cwd=tmp_path)
-    assert result.returncode == 2
-    assert result.stderr.splitlines()[-1] == (
-        "cc-train: error: collector.total_frames=300 leaves 150 frames after the checkpoint's 150, which "
-        "collector.frames_per_batch=100 does not divide; expected a budget of 150 plus a multiple of 100.")
 
 
 def test_sigterm_is_seen_between_updates(tmp_path):

@@ -1,6 +1,9 @@
 """Faults from outside the losses end in one line, a checkpoint of the progress and a documented exit status:
 an environment that raises (4), a collector worker killed from outside (4), an output directory that cannot be
-written (2 before the run, 5 during it)."""
+written (2 before the run, 5 during it).
+
+cc-train runs in this process, but where the collector's workers are what is tested: those run in a process of its
+own, whose workers are its children."""
 
 import errno
 import json
@@ -17,9 +20,9 @@ from cc_torchrl.trainers import checkpoint as checkpoint_module
 from cc_torchrl.trainers.checkpoint import CHECKPOINT_DIR, intact_checkpoint, latest_checkpoint, read_state
 from cc_torchrl.trainers.faults import OutputError
 from cc_torchrl.trainers.loop import train
+from tests.cli import cc_train, cc_train_cmd, cc_train_process, cli_env
 from tests.conftest import compose_config, tiny
 from tests.reliability.envs import RESET_RAISES, STEP_RAISES
-from tests.reliability.helpers import cc_train_cmd, cli_env, run_cc_train
 
 CRASHES = [
     # raises in its 230th step; checkpoints every 100 frames: the one at 200 holds all the progress
@@ -35,8 +38,8 @@ def test_an_environment_that_raises_mid_run_writes_a_checkpoint_and_exits_4(tmp_
                                                                            frames):
     run = tmp_path / "run"
     name = f"tests.reliability.envs:{env}"
-    result = run_cc_train(*tiny([f"env.name={name}", "collector.total_frames=400", f"checkpoint.every={every}",
-                                 "eval.episodes=0"], "td3"), f"hydra.run.dir={run}", cwd=tmp_path)
+    result = cc_train(*tiny([f"env.name={name}", "collector.total_frames=400", f"checkpoint.every={every}",
+                             "eval.episodes=0"], "td3"), f"hydra.run.dir={run}", cwd=tmp_path)
     assert result.returncode == 4, result.stderr[-2000:]
     assert "Traceback" not in result.stdout + result.stderr
     lines = result.stderr.splitlines()
@@ -55,9 +58,9 @@ def test_an_environment_that_raises_in_a_collector_worker_is_named_in_one_line(t
     """collector=multi_sync or async: the worker records the call and ends quietly; the main process names it."""
     run = tmp_path / "run"
     name = f"tests.reliability.envs:{STEP_RAISES}"
-    result = run_cc_train(*tiny([f"env.name={name}", f"collector={collector}", "collector.num_workers=2",
-                                 "collector.total_frames=1000", "checkpoint.every=100", "eval.episodes=0"], "td3"),
-                          f"hydra.run.dir={run}", cwd=tmp_path, timeout=180)
+    result = cc_train_process(*tiny([f"env.name={name}", f"collector={collector}", "collector.num_workers=2",
+                                     "collector.total_frames=1000", "checkpoint.every=100", "eval.episodes=0"], "td3"),
+                              f"hydra.run.dir={run}", cwd=tmp_path, timeout=180)
     assert result.returncode == 4, result.stderr[-2000:]
     lines = result.stderr.splitlines()
     assert len(lines) == 1 and "Traceback" not in result.stdout + result.stderr, result.stderr[-2000:]
@@ -107,7 +110,7 @@ def test_a_killed_collector_worker_is_detected_within_seconds(tmp_path, collecto
 def test_an_output_directory_that_cannot_be_created_is_one_line_and_exit_2(tmp_path):
     blocker = tmp_path / "a_file"
     blocker.write_text("not a directory")
-    result = run_cc_train(*tiny(), f"hydra.run.dir={blocker / 'run'}", cwd=tmp_path)
+    result = cc_train(*tiny(), f"hydra.run.dir={blocker / 'run'}", cwd=tmp_path)
     assert result.returncode == 2
     assert result.stderr.splitlines() == [
         f"cc-train: error: hydra.run.dir='{blocker / 'run'}' is not writable (NotADirectoryError: Not a directory); "
@@ -120,8 +123,8 @@ def test_a_full_disk_at_the_end_is_one_line_and_keeps_the_checkpoints(tmp_path):
     run = tmp_path / "run"
     run.mkdir()
     (run / "summary.json.tmp").symlink_to("/dev/full")
-    result = run_cc_train(*tiny(["collector.total_frames=150", "eval.episodes=0"], "td3"), f"hydra.run.dir={run}",
-                          cwd=tmp_path)
+    result = cc_train(*tiny(["collector.total_frames=150", "eval.episodes=0"], "td3"), f"hydra.run.dir={run}",
+                      cwd=tmp_path)
     assert result.returncode == 5, result.stderr[-2000:]
     path = run / CHECKPOINT_DIR / "frames_000000000150"
     assert result.stderr.splitlines() == [

@@ -10,10 +10,10 @@ import torch
 from cc_torchrl.data import make_replay_buffer
 from cc_torchrl.trainers.checkpoint import CHECKPOINT_DIR, load_checkpoint
 from cc_torchrl.trainers.update import NonFiniteError
+from tests.cli import cc_train
 from tests.conftest import tiny
 from tests.objectives.helpers import make_batch
 from tests.reliability.envs import NAN_OBSERVATION, NAN_REWARD
-from tests.reliability.helpers import run_cc_train
 from tests.trainers.helpers import make_loss, make_step
 
 
@@ -81,7 +81,7 @@ def test_non_finite_data_is_caught_when_collected_and_never_reaches_a_checkpoint
     run = tmp_path / "run"
     overrides = [*tiny([f"env.name=tests.reliability.envs:{env}", "collector.total_frames=400",
                         "checkpoint.every=100", "eval.episodes=0"], "td3"), f"hydra.run.dir={run}"]
-    result = run_cc_train(*overrides, cwd=tmp_path)
+    result = cc_train(*overrides, cwd=tmp_path)
     assert result.returncode == 3, result.stderr[-2000:]
     lines = result.stderr.splitlines()
     assert len(lines) == 1 and "Traceback" not in result.stdout + result.stderr
@@ -100,7 +100,7 @@ def test_non_finite_data_is_caught_when_collected_and_never_reaches_a_checkpoint
     assert all(torch.isfinite(v).all() for v in state["loss"].values() if v.is_floating_point())
     assert not (run / "summary.json").exists()
     # the environment fixed: the same command with resume=true finishes from the intact checkpoint
-    result = run_cc_train(*overrides, "resume=true", cwd=tmp_path, CC_TEST_NAN_AFTER=str(10**9))
+    result = cc_train(*overrides, "resume=true", cwd=tmp_path, env={"CC_TEST_NAN_AFTER": str(10**9)})
     assert result.returncode == 0, result.stderr[-2000:]
     summary = json.loads((run / "summary.json").read_text())
     assert (summary["resumed_from_frames"], summary["frames"]) == (200, 400)

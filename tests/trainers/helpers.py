@@ -1,4 +1,5 @@
-"""Small losses and update steps of each algorithm, for the update step's tests."""
+"""Small losses and update steps of each algorithm, for the tests of the update step, the fast paths and the
+non-finite checks."""
 
 from torchrl.objectives import SoftUpdate
 
@@ -10,15 +11,16 @@ from tests.objectives.helpers import SPEC, critics, deterministic_actor, stochas
 OPTIM = {"lr": 1e-3, "actor_lr": None, "critic_lr": None, "alpha_lr": None, "critic_weight_decay": 0.0}
 
 
-def make_loss(name):
-    """``ddpg``, ``td3``, ``sac`` or ``sd3`` on the tests' small networks."""
+def make_loss(name, seed=0, alpha_init=1.0):
+    """``ddpg``, ``td3``, ``sac`` or ``sd3`` on the tests' small networks: the actor's weights from ``seed``, the
+    critics' from ``seed + 1``; ``alpha_init``: SAC's initial temperature."""
     if name == "ddpg":
-        return DDPGLoss(deterministic_actor(), critics(1)[0])
+        return DDPGLoss(deterministic_actor(seed=seed), critics(1, seed=seed + 1)[0])
     if name == "td3":
-        return TD3Loss(deterministic_actor(), critics(2), action_spec=SPEC)
+        return TD3Loss(deterministic_actor(seed=seed), critics(2, seed=seed + 1), action_spec=SPEC)
     if name == "sac":
-        return SACLoss(stochastic_actor(), critics(2), action_spec=SPEC)
-    return SD3Loss(deterministic_actor(), critics(1)[0], action_spec=SPEC, num_samples=4)
+        return SACLoss(stochastic_actor(seed=seed), critics(2, seed=seed + 1), action_spec=SPEC, alpha_init=alpha_init)
+    return SD3Loss(deterministic_actor(seed=seed), critics(1, seed=seed + 1)[0], action_spec=SPEC, num_samples=4)
 
 
 def make_step(loss, **kwargs):

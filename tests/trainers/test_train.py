@@ -1,4 +1,5 @@
-"""Smoke runs of the whole pipeline: every loss, both replay kinds, both target updaters."""
+"""Smoke runs of the whole pipeline: every loss, both replay kinds, both target updaters (resuming a run: in
+``tests/test_resume.py``)."""
 
 import json
 import math
@@ -54,42 +55,6 @@ def test_memmap_storage_and_no_logger(tmp_path):
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["frames"] == 300 and summary["eval_return_mean"] is None  # strict JSON: null, not NaN
     assert "NaN" not in (tmp_path / "summary.json").read_text()
-
-
-def test_resume_continues_a_stopped_run(tmp_path):
-    first = compose_config(tiny(["collector.total_frames=150"]))
-    train(first, tmp_path)
-    assert json.loads((tmp_path / "summary.json").read_text())["frames"] == 150
-    resumed = compose_config(tiny(["resume=true"]))
-    train(resumed, tmp_path)
-    summary = check_run(tmp_path, "sac", frames=300, resumed_from=150)
-    # every segment is accounted for: total wall time and frames/s over both
-    segments = summary["segments"]
-    assert [(s["from_frames"], s["to_frames"]) for s in segments] == [(0, 150), (150, 300)]
-    wall = sum(s["wall_time_s"] for s in segments)
-    assert summary["wall_time_s"] == pytest.approx(wall, abs=1e-3) and wall > segments[1]["wall_time_s"] > 0
-    assert summary["fps"] == pytest.approx(300 / wall, rel=1e-3)
-    assert segments[1]["fps"] == pytest.approx(150 / segments[1]["wall_time_s"], rel=1e-2)
-    # and so is every step's time: the summary's is the sum of the segments'
-    for phase, seconds in summary["phase_seconds"].items():
-        assert seconds == pytest.approx(sum(s["phase_seconds"].get(phase, 0) for s in segments), abs=2e-3)
-    assert all(s["phase_seconds"]["update"] > 0 for s in segments)
-
-
-def test_resume_with_a_memmap_buffer_outlives_the_checkpoint_it_came_from(tmp_path):
-    """The memory-mapped scratch files of the first run are replaced, and the resumed buffer is a
-    copy: keep=1 deletes the checkpoint it was loaded from while the run goes on."""
-    overrides = ["replay.storage=memmap", "eval.episodes=0", "checkpoint.keep=1", "checkpoint.every=50"]
-    train(compose_config(tiny(["collector.total_frames=150", *overrides], "td3")), tmp_path)
-    summary = train(compose_config(tiny(["resume=true", *overrides], "td3")), tmp_path)
-    assert (summary["frames"], summary["resumed_from_frames"]) == (300, 150)
-    assert [p.name for p in (tmp_path / "checkpoints").iterdir()] == ["frames_000000000300"]
-
-
-def test_resume_without_checkpoint_is_an_error(tmp_path):
-    with pytest.raises(ConfigError, match="no checkpoint to resume"):
-        train(compose_config(tiny(["resume=true"])), tmp_path)
-    assert not (tmp_path / "summary.json").exists()
 
 
 def test_sac_evaluates_with_the_tanh_of_its_mean():
