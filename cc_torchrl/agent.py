@@ -147,7 +147,7 @@ class DeterministicPolicy(TensorDictModuleBase):
         tensor([[1.]])
     """
 
-    def __init__(self, policy: TensorDictModuleBase, loc: torch.Tensor | None = None,
+    def __init__(self, policy, loc: torch.Tensor | None = None,
                  scale: torch.Tensor | None = None, *, observation_key="observation", action_key="action") -> None:
         super().__init__()
         self.policy = policy
@@ -179,9 +179,11 @@ class PolicyProgram(torch.nn.Module):
         self.policy = policy
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        """The actions ``[B, act_dim]`` for the observations ``[B, obs_dim]``."""
         # a leading batch dimension of one: the batch size is then compared with no constant while the
         # program is traced (SD3's critics compare batch shapes), so that the program takes any batch
-        td = TensorDict({self.policy.observation_key: observation.unsqueeze(0)}, batch_size=(1, *observation.shape[:-1]))
+        td = TensorDict({self.policy.observation_key: observation.unsqueeze(0)},
+                        batch_size=(1, *observation.shape[:-1]))
         return self.policy(td).get(self.policy.action_key).squeeze(0)
 
 
@@ -263,9 +265,9 @@ class Agent:
         action = self.policy(td).get("action")
         return action.cpu().numpy() if as_numpy else action.to(source)
 
-    def program(self) -> torch.export.ExportedProgram:
-        """The policy as a ``torch.export`` program: ``observation [B, obs_dim]`` (float32) in, ``action
-        [B, act_dim]`` out, for any ``B >= 1``; the normalization is part of it."""
+    def program(self):
+        """The policy as a ``torch.export`` program (an ``ExportedProgram``): ``observation [B, obs_dim]``
+        (float32) in, ``action [B, act_dim]`` out, for any ``B >= 1``; the normalization is part of it."""
         module = PolicyProgram(self.policy).eval()
         example = torch.zeros(3, self.observation_dim, device=self.device)
         with torch.no_grad():
@@ -320,8 +322,8 @@ def load_agent(run_dir: str | Path, checkpoint: str | Path = "last", *, device: 
         device: where the policy runs.
 
     Raises:
-        AgentError: see :func:`resolve_checkpoint`; or a checkpoint that does not load (its state is not
-            plain tensors and values, or does not fit the networks its config builds).
+        AgentError: see :func:`~cc_torchrl.agent.resolve_checkpoint`; or a checkpoint that does not load (its
+            state is not plain tensors and values, or does not fit the networks its config builds).
     """
     from cc_torchrl.algorithms import spec_named
     from cc_torchrl.envs import make_env, observation_dim
@@ -348,7 +350,8 @@ def load_agent(run_dir: str | Path, checkpoint: str | Path = "last", *, device: 
         policy = build_policy(loss.to(device), cfg.loss, env, spec=spec_named(cfg.loss.name))
     except (RuntimeError, KeyError, TypeError, ValueError) as err:
         raise AgentError(f"checkpoint={str(checkpoint)!r} ({path}) does not fit the networks its config builds "
-                         f"({type(err).__name__}: {_one_line(err)[:200]}); expected a checkpoint cc-train wrote.") from None
+                         f"({type(err).__name__}: {_one_line(err)[:200]}); expected a checkpoint cc-train "
+                         "wrote.") from None
     obs_dim, act_dim = observation_dim(env), int(env.action_spec.shape[-1])
     env.close()
     stats = state.get("observation_stats")

@@ -1,8 +1,8 @@
 """Videos of episodes: TorchRL's renderer and recorder, written as MP4 files.
 
 An :class:`EpisodeRecorder` adds three transforms to an environment built with
-``render_mode="rgb_array"``: TorchRL's :class:`~torchrl.record.PixelRenderTransform` (switched on
-only while an episode is recorded), TorchRL's :class:`~torchrl.record.VideoRecorder`, and an
+``render_mode="rgb_array"``: TorchRL's ``PixelRenderTransform`` (switched on
+only while an episode is recorded), TorchRL's ``VideoRecorder``, and an
 :class:`~torchrl.envs.ExcludeTransform` that keeps the frames out of the rollout. Rendering does
 not touch the task's state or random numbers: a recorded episode is the episode that would have
 run without it (``tests/test_video.py``). The recorder hands each video to a :class:`Mp4Sink`,
@@ -188,7 +188,7 @@ def read_mp4_frames(path: str | Path) -> int:
 
 
 class Mp4Sink:
-    """Where a :class:`~torchrl.record.VideoRecorder` dumps its video: an MP4 file at :attr:`path`, then the
+    """Where a ``VideoRecorder`` dumps its video: an MP4 file at ``path``, then the
     ``logger``'s ``log_video`` (TorchRL's TensorBoard and W&B loggers; ``None``: the file only).
 
     Args:

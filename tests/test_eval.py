@@ -35,7 +35,8 @@ def test_cc_eval_evaluates_and_films_the_episodes(copy, capsys):
     assert main([str(copy), "--episodes", "3", "--video"]) == 0
     out = capsys.readouterr().out
     assert "sac on Pendulum-v1, checkpoint frames_000000000300 (300 frames)" in out
-    assert "return  mean" in out and "std" in out and "min" in out and "length  mean 50.0  std 0.0  min 50  max 50" in out
+    assert "return  mean" in out and "std" in out and "min" in out
+    assert "length  mean 50.0  std 0.0  min 50  max 50" in out
     record = json.loads((copy / "eval" / "eval.json").read_text())
     assert record["frames"] == 300 and record["seed"] == 10_000 and record["episodes"] == 3
     assert len(record["returns"]) == 3 and record["lengths"] == [50, 50, 50]
@@ -92,8 +93,9 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(copy, tmp_path, caps
     _refused(capsys, [str(copy), "--export", str(tmp_path / "no" / "p.pt2")],
              r"--export='.*/no/p.pt2' cannot be written \(its directory .* does not exist")
     monkeypatch.setitem(sys.modules, "pygame", None)  # a machine without the video extra's pygame
-    _refused(capsys, [str(copy), "--video"], r"--video renders env.name='Pendulum-v1', which needs a package that is "
-                                             r"not installed .*; expected it installed: pip install 'cc_torchrl\[video\]'")
+    _refused(capsys, [str(copy), "--video"], r"--video renders env.name='Pendulum-v1', which needs a package that "
+                                             r"is not installed .*; expected it installed: pip install "
+                                             r"'cc_torchrl\[video\]'")
     monkeypatch.undo()
     shutil.rmtree(copy / "checkpoints" / "best")
     _refused(capsys, [str(copy), "--checkpoint", "best"], r"checkpoint='best' but .* has no best checkpoint")

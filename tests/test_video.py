@@ -33,3 +33,17 @@ def test_a_video_is_written_whole_or_not_at_all(tmp_path):
     with pytest.raises(OSError):
         write_mp4(tmp_path / "missing" / "a.mp4", np.zeros((2, 8, 8, 3), np.uint8))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["odd.mp4"]
+
+
+def test_eval_video_with_a_logger_that_cannot_take_videos_is_refused_before_any_work(tmp_path, monkeypatch):
+    import sys
+
+    from cc_torchrl.trainers.loop import ConfigError, train
+    from tests.conftest import compose_config, tiny
+
+    monkeypatch.setitem(sys.modules, "moviepy", None)  # a machine without moviepy
+    cfg = compose_config(tiny(["eval.video=true", "logger=tensorboard"]))
+    with pytest.raises(ConfigError, match=r"eval.video=true with logger=tensorboard hands each video to tensorboard "
+                                          r"through moviepy<2, which is not installed; expected it installed"):
+        train(cfg, tmp_path)
+    assert list(tmp_path.iterdir()) == []

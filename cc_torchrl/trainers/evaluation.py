@@ -40,7 +40,7 @@ def run_episodes(env, policy, episodes: int, max_steps: int = 1000, *,
 
 def evaluate(env, policy, episodes: int, max_steps: int = 1000,
              around: Callable[[int], object] | None = None) -> list[float]:
-    """Undiscounted returns of ``episodes`` deterministic episodes (:func:`run_episodes`'s).
+    """Undiscounted returns of ``episodes`` deterministic episodes (:func:`~cc_torchrl.trainers.evaluation.run_episodes`'s).
 
     The policy runs under ``ExplorationType.DETERMINISTIC``: exploration noise is off and SAC
     acts with the tanh of its mean.
