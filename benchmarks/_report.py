@@ -5,12 +5,23 @@ from __future__ import annotations
 import json
 import shlex
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+
+#: the arguments the running benchmark was given (see :func:`parse_args`); None: this process's own
+_argv: list[str] | None = None
+
+
+def parse_args(parser, argv: Sequence[str] | None = None):
+    """``parser.parse_args(argv)`` (``argv`` None: this process's arguments), remembered for :func:`command`,
+    so that a benchmark's ``main(argv)`` called in-process heads its table with its own arguments."""
+    global _argv
+    _argv = list(sys.argv[1:] if argv is None else argv)
+    return parser.parse_args(_argv)
 
 
 def command(module: str) -> str:
-    """This process's command line, as ``python -m <module> <arguments>``."""
-    return shlex.join(["python", "-m", module, *sys.argv[1:]])
+    """The running benchmark's command line, as ``python -m <module> <arguments>``."""
+    return shlex.join(["python", "-m", module, *(sys.argv[1:] if _argv is None else _argv)])
 
 
 def write_results(json_path: str | None, data, markdown_path: str | None = None,

@@ -232,8 +232,8 @@ def size(text: str) -> list[int]:
     return sizes
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.acting_step", description=__doc__.splitlines()[0])
     parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=POLICIES)
     parser.add_argument("--sizes", nargs="+", type=size, default=[[256, 256], [400, 300]],
                         help="hidden sizes, e.g. 256-256 400-300")
@@ -245,7 +245,7 @@ def main() -> None:
                         help=f"also time a real Collector on {ENV_NAME} with each policy (first size)")
     parser.add_argument("--collector-frames", type=int, default=1000, help="frames per timed batch")
     _report.add_common_arguments(parser, "also write the tables here")
-    args = parser.parse_args()
+    args = _report.parse_args(parser, argv)
     threads = _report.start(args)
     rows = time_policies(args.policies, args.sizes, args.rounds, args.calls, tuple(args.batch))
     collector_rows = []

@@ -56,7 +56,7 @@ from stable_baselines3 import SAC, TD3
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.noise import NormalActionNoise
-algo, frames, warmup, n_envs = {algo!r}, {frames}, {warmup}, {n_envs}
+algo, frames, warmup, n_envs, log_every = {algo!r}, {frames}, {warmup}, {n_envs}, {log_every}
 torch.manual_seed(0)
 env = make_vec_env("HalfCheetah-v5", n_envs=n_envs, seed=0)
 common = dict(learning_starts=warmup, batch_size=256, train_freq=1, gradient_steps=n_envs, device="cpu",
@@ -68,7 +68,7 @@ else:
 marks = {{}}
 class Clock(BaseCallback):
     def _on_step(self):
-        if self.num_timesteps >= warmup + 500 and "start" not in marks:
+        if self.num_timesteps >= warmup + log_every and "start" not in marks:
             marks["start"] = (self.num_timesteps, time.perf_counter())
         return True
 model.learn(frames, callback=Clock())
@@ -91,8 +91,7 @@ TARGETS = {"one": 1.3, "four": 1.5, "four_async": 1.5}
 #: the learning-phase rate, as a share of the update-only rate, that one environment should reach
 UPDATE_SHARE_TARGET = 0.9
 COMMON = ["network.hidden_sizes=[256,256]", "optim.batch_size=256", "optim.utd_ratio=1", "eval.episodes=0",
-          "checkpoint.every=0", "checkpoint.final=false", "logger=csv", "logger.every=500", "device=cpu",
-          "health.enabled=false"]
+          "checkpoint.every=0", "checkpoint.final=false", "logger=csv", "device=cpu", "health.enabled=false"]
 
 
 def run(cmd: list[str]) -> tuple[float, str]:
@@ -121,14 +120,15 @@ def learning_phase(run_dir: Path, warmup: int) -> tuple[float, float]:
     return (f1 - f0) / (t1 - t0), statistics.fmean(shares)
 
 
-def cc_command(algo: str, setting: str, frames: int, warmup: int, run_dir: Path) -> list[str]:
+def cc_command(algo: str, setting: str, frames: int, warmup: int, run_dir: Path, log_every: int = 500) -> list[str]:
     return [sys.executable, "-m", "cc_torchrl.train", f"loss={algo}", "env=halfcheetah",
             f"collector.total_frames={frames}", f"collector.init_random_frames={warmup}", *COMMON,
-            *SETTINGS[setting][0], f"hydra.run.dir={run_dir}"]
+            f"logger.every={log_every}", *SETTINGS[setting][0], f"hydra.run.dir={run_dir}"]
 
 
-def _our_updates(algo: str):
-    """The pipeline's own update step on HalfCheetah's shapes, over a filled replay buffer: ``n -> None``."""
+def _our_updates(algo: str, frames: int = 10_000):
+    """The pipeline's own update step on HalfCheetah's shapes, over a replay buffer filled with ``frames`` random
+    frames: ``n -> None``."""
     from hydra import compose, initialize_config_module
 
     from cc_torchrl.algorithms import spec_named
@@ -149,8 +149,8 @@ def _our_updates(algo: str):
     step = UpdateStep(loss, build_optimizers(loss, cfg.optim, spec=spec),
                       build_target_updater(loss, cfg.target_updater, spec=spec),
                       policy_delay=cfg.loss.policy_delay, max_grad_norm=cfg.optim.max_grad_norm, spec=spec)
-    buffer = make_replay_buffer("uniform", size=10_000, batch_size=256, seed=0)
-    data = env.rollout(10_000, break_when_any_done=False)
+    buffer = make_replay_buffer("uniform", size=frames, batch_size=256, seed=0)
+    data = env.rollout(frames, break_when_any_done=False)
     buffer.extend(data.select(*loss.in_keys, ("next", "done"), ("next", "truncated"), strict=False))
 
     def updates(n: int) -> None:
@@ -160,20 +160,20 @@ def _our_updates(algo: str):
     return updates
 
 
-def _sb3_updates(algo: str):
+def _sb3_updates(algo: str, frames: int = 10_000):
     """Stable-Baselines3's own gradient steps (``model.train``: sampling, losses, optimizers, policy delay,
-    targets) at the same settings, over a buffer of 10,000 random frames: ``n -> None``."""
+    targets) at the same settings, over a buffer of ``frames`` random frames: ``n -> None``."""
     import numpy as np
     from stable_baselines3 import SAC, TD3
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.noise import NormalActionNoise
 
     env = make_vec_env("HalfCheetah-v5", n_envs=1, seed=0)
-    common = dict(learning_starts=10_000, batch_size=256, device="cpu", policy_kwargs=dict(net_arch=[256, 256]),
+    common = dict(learning_starts=frames, batch_size=256, device="cpu", policy_kwargs=dict(net_arch=[256, 256]),
                   seed=0, verbose=0)
     model = (SAC("MlpPolicy", env, **common) if algo == "sac" else
              TD3("MlpPolicy", env, action_noise=NormalActionNoise(np.zeros(6), 0.1 * np.ones(6)), **common))
-    model.learn(10_000)  # the warm-up's random frames only: fills the buffer, sets up the logger
+    model.learn(frames)  # the warm-up's random frames only: fills the buffer, sets up the logger
 
     def updates(n: int) -> None:
         model.train(gradient_steps=n, batch_size=256)
@@ -181,13 +181,13 @@ def _sb3_updates(algo: str):
     return updates
 
 
-def update_only_rates(algo: str, seconds: float) -> tuple[float, float]:
+def update_only_rates(algo: str, seconds: float, frames: int = 10_000) -> tuple[float, float]:
     """Updates/s of the pipeline's update step and of SB3's ``train``, no environment, alternating in this process.
 
     Each contender runs about ``seconds / 5`` seconds per round, five rounds; the medians are returned. Their
     ratio is the ceiling of the learning phase's ratio, where both spend most of a frame in the update.
     """
-    contenders = (_our_updates(algo), _sb3_updates(algo))
+    contenders = (_our_updates(algo, frames), _sb3_updates(algo, frames))
     for updates in contenders:
         updates(20)
     rates: tuple[list[float], list[float]] = ([], [])
@@ -229,8 +229,8 @@ def markdown(rows: list[dict], rounds: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.end_to_end", description=__doc__.splitlines()[0])
     parser.add_argument("--algos", nargs="+", default=["td3", "sac"])
     parser.add_argument("--settings", nargs="+", choices=list(SETTINGS),
                         default=["one", "four", "four_async", "async", "ray"])
@@ -239,12 +239,29 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=2)
     parser.add_argument("--update-seconds", type=float, default=5.0,
                         help="how long to time each contender's update-only rate")
+    parser.add_argument("--update-frames", type=int, default=10_000,
+                        help="random frames in the replay buffer the update-only rates sample")
+    parser.add_argument("--log-every", type=int, default=500,
+                        help="frames between the rows a run logs (the learning phase starts at the first after the "
+                             "warm-up)")
     parser.add_argument("--json", default=None)
     parser.add_argument("--markdown", default=None, help="also write the table here")
-    args = parser.parse_args()
+    args = _report.parse_args(parser, argv)
+    for name in ("rounds", "log_every"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')}={getattr(args, name)}: expected a whole number >= 1")
+    if args.frames < args.warmup + 2 * args.log_every:
+        parser.error(f"--frames={args.frames} leaves fewer than two logged rows after --warmup={args.warmup} (a row "
+                     f"every --log-every={args.log_every} frames); expected --frames >= "
+                     f"{args.warmup + 2 * args.log_every}")
+    if args.warmup < 256:
+        parser.error(f"--warmup={args.warmup}: expected at least a batch, 256 frames (the updates start once the "
+                     "replay holds one)")
+    if args.update_frames < 256:
+        parser.error(f"--update-frames={args.update_frames}: expected at least one batch, 256 frames")
     rows = []
     for algo in args.algos:
-        update_only, sb3_update_only = update_only_rates(algo, args.update_seconds)
+        update_only, sb3_update_only = update_only_rates(algo, args.update_seconds, args.update_frames)
         sb3_runs: dict[int, list[tuple[float, float]]] = {}
         with tempfile.TemporaryDirectory() as tmp:
             for setting in args.settings:
@@ -252,13 +269,14 @@ def main() -> None:
                 cc, learning, update_share = [], [], []
                 for i in range(args.rounds):
                     run_dir = Path(tmp) / f"{setting}{i}"
-                    wall, _ = run(cc_command(algo, setting, args.frames, args.warmup, run_dir))
+                    wall, _ = run(cc_command(algo, setting, args.frames, args.warmup, run_dir, args.log_every))
                     cc.append(args.frames / wall)
                     fps, share = learning_phase(run_dir, args.warmup)
                     learning.append(fps)
                     update_share.append(share)
                     if len(sb3_runs.get(n_envs, [])) < args.rounds:  # SB3 runs once per env count and round
-                        code = SB3.format(algo=algo, frames=args.frames, warmup=args.warmup, n_envs=n_envs)
+                        code = SB3.format(algo=algo, frames=args.frames, warmup=args.warmup, n_envs=n_envs,
+                                          log_every=args.log_every)
                         wall, out = run([sys.executable, "-c", code])
                         sb3_runs.setdefault(n_envs, []).append(
                             (args.frames / wall, json.loads(out.strip().splitlines()[-1])["learning_fps"]))

@@ -131,13 +131,13 @@ def markdown(rows: list[dict], threads: int, frames: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.env_step", description=__doc__.splitlines()[0])
     parser.add_argument("--envs", nargs="+", default=list(ENVS))
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--frames", type=int, default=2000, help="frames per timed batch")
     _report.add_common_arguments(parser)
-    args = parser.parse_args()
+    args = _report.parse_args(parser, argv)
     threads = _report.start(args)
     np.random.seed(0)
     rows = [time_env(name, args.rounds, args.frames) for name in args.envs]

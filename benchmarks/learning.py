@@ -229,8 +229,8 @@ def plot(results: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.learning", description=__doc__.splitlines()[0])
     parser.add_argument("--losses", nargs="+", default=["ddpg", "td3", "sac", "sd3"])
     parser.add_argument("--envs", nargs="+", default=list(DEFAULT_BUDGETS))
     parser.add_argument("--frames", type=int, default=None, help="one budget for every env (default: per env)")
@@ -245,7 +245,7 @@ def main() -> None:
                         help="frames between checkpoints; the same command resumes a stopped run (0: none)")
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results"))
     parser.add_argument("extra", nargs="*", help="further cc-train overrides, after --")
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     try:
         sb3_extra = sb3_options(args.extra) if "sb3" in args.impl else []
     except ValueError as e:

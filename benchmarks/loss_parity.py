@@ -19,7 +19,7 @@ from torchrl.objectives import TD3Loss as TorchRLTD3
 from benchmarks import _report
 from cc_torchrl.objectives import DDPGLoss, SACLoss, TD3Loss
 from tests.objectives import test_ddpg, test_sac, test_sd3, test_td3
-from tests.objectives.contract import perturb_targets, seeded
+from tests.objectives.contract import passes, perturb_targets, seeded
 from tests.objectives.helpers import SPEC, critics, deterministic_actor, make_batch, stochastic_actor
 
 REFERENCES = {
@@ -44,7 +44,7 @@ def against_reference(seeds: int) -> dict[str, dict[str, float]]:
             loss = case.make_loss()
             perturb_targets(loss)
             td = make_batch(seed=seed)
-            out = seeded(loss, td.clone(), seed=seed)
+            out = seeded(passes, loss, td.clone(), seed=seed)  # every term with its metadata, as the tests
             for key, value in case.reference(loss, td.clone(), seed=seed).items():
                 worst[key] = max(worst.get(key, 0.0), max_abs(out[key], value))
         rows[name] = worst
@@ -98,12 +98,12 @@ def markdown(results: dict, seeds: int) -> str:
     return "\n".join(lines)
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.loss_parity", description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--json", default=None)
     parser.add_argument("--markdown", default=None, help="also write the tables here")
-    args = parser.parse_args()
+    args = _report.parse_args(parser, argv)
     warnings.filterwarnings("ignore")
     results = {"reference": against_reference(args.seeds), "torchrl": against_torchrl(args.seeds)}
     for title, rows in results.items():

@@ -31,14 +31,14 @@ from cc_torchrl.data import make_replay_buffer
 OBS_DIM, ACT_DIM = 17, 6
 
 
-def chunk(n: int) -> TensorDict:
+def chunk(n: int, obs_dim: int = OBS_DIM, act_dim: int = ACT_DIM) -> TensorDict:
     """``n`` transitions with exactly the entries the training loop stores."""
     return TensorDict(
         {
-            "observation": torch.randn(n, OBS_DIM),
-            "action": torch.rand(n, ACT_DIM),
+            "observation": torch.randn(n, obs_dim),
+            "action": torch.rand(n, act_dim),
             "next": {
-                "observation": torch.randn(n, OBS_DIM),
+                "observation": torch.randn(n, obs_dim),
                 "reward": torch.randn(n, 1),
                 "done": torch.zeros(n, 1, dtype=torch.bool),
                 "terminated": torch.zeros(n, 1, dtype=torch.bool),
@@ -62,14 +62,12 @@ def checkpoint_sizes(capacity: int, runs: dict[str, int], obs_dim: int, act_dim:
     """Replay bytes on disk of TorchRL's ``dumps`` and of ``save_checkpoint``, per run length."""
     from cc_torchrl.trainers.checkpoint import save_checkpoint
 
-    global OBS_DIM, ACT_DIM
-    OBS_DIM, ACT_DIM = obs_dim, act_dim
     rows = []
     for name, frames in runs.items():
         for kind in ("uniform", "prioritized"):
             buffer = make_replay_buffer(kind, size=capacity, batch_size=256, seed=0)
             for start in range(0, frames, 100_000):
-                buffer.extend(chunk(min(100_000, frames - start)))
+                buffer.extend(chunk(min(100_000, frames - start), obs_dim, act_dim))
             root = Path(tempfile.mkdtemp())
             try:
                 t0 = time.perf_counter()
@@ -90,14 +88,17 @@ def checkpoint_sizes(capacity: int, runs: dict[str, int], obs_dim: int, act_dim:
     return rows
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.replay_memory", description=__doc__.splitlines()[0])
     parser.add_argument("--size", type=int, default=1_000_000)
     parser.add_argument("--json", default=None)
     parser.add_argument("--checkpoint", action="store_true", help="measure checkpoint bytes instead")
     parser.add_argument("--short", type=int, default=8_000, help="frames of the short run (--checkpoint)")
     parser.add_argument("--long", type=int, default=200_000, help="frames of the long run (--checkpoint)")
-    args = parser.parse_args()
+    args = _report.parse_args(parser, argv)
+    for name in ("size", "short", "long"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name}={getattr(args, name)}: expected a number of transitions >= 1")
     if args.checkpoint:  # Pendulum-v1: 3 observation dimensions, 1 action
         rows = checkpoint_sizes(args.size, {"short": args.short, "long": args.long}, obs_dim=3, act_dim=1)
         _report.write_results(args.json, rows)
@@ -107,8 +108,8 @@ def main() -> None:
     for kind in ("uniform", "prioritized"):
         rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
         buffer = make_replay_buffer(kind, size=args.size, batch_size=256)
-        for _ in range(args.size // 100_000):
-            buffer.extend(chunk(100_000))
+        for start in range(0, args.size, 100_000):
+            buffer.extend(chunk(min(100_000, args.size - start)))
         stored = sum(t.numel() * t.element_size() for t in buffer.storage._storage.values(True, True))
         sampler = getattr(buffer.sampler, "_sum_tree", None)
         tree = 2 * 4 * args.size if sampler is not None else 0  # sum and min trees, float32 (approximate)

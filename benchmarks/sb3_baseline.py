@@ -78,8 +78,8 @@ def build(algo: str, env_id: str, seed: int, frames: int, n_step: int = 1):
     raise ValueError(f"--algo={algo!r} has no SB3 baseline; expected one of {sorted(DEVIATIONS)}")
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.sb3_baseline", description=__doc__.splitlines()[0])
     parser.add_argument("--algo", required=True, choices=sorted(DEVIATIONS))
     parser.add_argument("--env", required=True)
     parser.add_argument("--frames", type=int, required=True)
@@ -88,7 +88,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--n-step", type=int, default=1, help="n-step returns (SB3's NStepReplayBuffer)")
     parser.add_argument("--out", type=Path, required=True)
-    args = parser.parse_args()
+    args = parser.parse_args(argv)
     if args.n_step < 1:
         parser.error(f"--n-step={args.n_step}: expected a whole number of steps >= 1")
 

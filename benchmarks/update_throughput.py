@@ -451,8 +451,9 @@ def markdown(rows: list[dict], peak: float, threads: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m benchmarks.update_throughput",
+                                     description=__doc__.splitlines()[0])
     parser.add_argument("--losses", nargs="+", default=["ddpg", "td3", "sac", "sd3"])
     parser.add_argument("--shapes", nargs="+", default=["builders", "user"], choices=["builders", "user"],
                         help="which module shapes to time (see the module docstring)")
@@ -468,7 +469,7 @@ def main() -> None:
                         help="also time the same update hand-written in plain PyTorch (DDPG, TD3, SAC)")
     parser.add_argument("--json", default=None)
     parser.add_argument("--markdown", default=None, help="also write the table here")
-    args = parser.parse_args()
+    args = _report.parse_args(parser, argv)
     warnings.filterwarnings("ignore")
     torch.manual_seed(0)
     peak = matmul_peak()

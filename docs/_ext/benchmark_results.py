@@ -30,7 +30,7 @@ REPO = Path(__file__).resolve().parents[2]
 BENCHMARKS = REPO / "benchmarks"
 RESULTS = BENCHMARKS / "results"
 #: scripts whose runs another script records with its own results
-RECORDED_BY = {"sb3_baseline": "learning"}
+RECORDED_BY = {"sb3_baseline": "learning", "gpu_check": "gpu_throughput"}
 
 
 def _markdown_inline(text: str) -> str:
