@@ -299,9 +299,15 @@ class Agent:
             if onnx:
                 example = torch.zeros(3, self.observation_dim, device=self.device)
                 batch = torch.export.Dim("batch", min=1)
-                program = torch.onnx.export(PolicyProgram(self.policy).eval(), (example,), dynamo=True,
-                                            input_names=["observation"], output_names=["action"],
-                                            dynamic_shapes=({0: batch},))
+                # the exporter logs each torchvision operator it skips when torchvision is missing
+                quiet, level = logging.getLogger("torch.onnx"), logging.getLogger("torch.onnx").level
+                quiet.setLevel(logging.ERROR)
+                try:
+                    program = torch.onnx.export(PolicyProgram(self.policy).eval(), (example,), dynamo=True,
+                                                input_names=["observation"], output_names=["action"], verbose=False,
+                                                dynamic_shapes=({0: batch},))
+                finally:
+                    quiet.setLevel(level)
                 program.save(str(tmp))
             else:
                 torch.export.save(self.program(), tmp)

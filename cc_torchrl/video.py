@@ -164,7 +164,8 @@ def write_mp4(path: str | Path, frames, fps: int = 30) -> Path:
     tmp = _tmp_name(path)
     try:
         with av.open(str(tmp), mode="w", format="mp4") as container:
-            stream = container.add_stream("libx264", rate=int(fps))
+            # x264's veryfast preset: a quarter of the default's time, files of about the same size
+            stream = container.add_stream("libx264", rate=int(fps), options={"preset": "veryfast"})
             stream.height, stream.width = int(video.shape[1]), int(video.shape[2])
             stream.pix_fmt = "yuv420p"
             for frame in video.numpy():

@@ -24,6 +24,11 @@ def td3(tmp_path_factory):
     return trained_run(tmp_path_factory, "td3_norm")
 
 
+@pytest.fixture(scope="module")
+def sd3(tmp_path_factory):
+    return trained_run(tmp_path_factory, "sd3_short")
+
+
 def test_the_best_checkpoint_is_kept_and_named_in_the_summary(sac):
     run_dir, summary = sac
     best = summary["best_checkpoint"]
@@ -85,7 +90,7 @@ def test_normalization_is_part_of_the_policy(td3):
     assert not torch.equal(agent.policy.scale, torch.ones(3))  # the statistics are the run's, not identity
 
 
-@pytest.mark.parametrize("run", ["sac", "td3"])
+@pytest.mark.parametrize("run", ["sac", "td3", "sd3"])
 def test_export_gives_the_agent_s_actions(run, request, tmp_path):
     run_dir, _ = request.getfixturevalue(run)
     agent = load_agent(run_dir)
@@ -144,3 +149,39 @@ def test_a_checkpoint_is_read_without_unpickling_code(tmp_path):
                                          r"tensors and values"):
         load_agent(tmp_path, "best")
     assert not _Payload.ran
+
+
+def test_a_resumed_run_keeps_its_best_and_a_new_run_drops_an_earlier_one(tmp_path):
+    import json
+
+    from cc_torchrl.trainers.loop import train
+    from tests.conftest import compose_config, tiny
+
+    def summary():
+        return json.loads((tmp_path / "summary.json").read_text())
+
+    train(compose_config(tiny(["collector.total_frames=150", "logger=none"])), tmp_path)
+    assert summary()["best_checkpoint"]["frames"] == 150
+    train(compose_config(tiny(["resume=true", "logger=none"])), tmp_path)  # on to 300 frames
+    resumed = summary()
+    assert resumed["best_checkpoint"]["eval_return"] == resumed["best_eval_return"]  # the best of both segments
+    save_best(tmp_path, 10**6, 1e9, {"frames": 10**6})  # a best no evaluation of a new run would beat
+    train(compose_config(tiny(["collector.total_frames=150", "logger=none"])), tmp_path)  # a new run, same directory
+    fresh = summary()
+    assert fresh["best_checkpoint"] == {"path": "checkpoints/best", "frames": 150,
+                                        "eval_return": fresh["best_eval_return"]}
+
+
+def test_onnx_export_where_onnx_is_installed(sac, tmp_path):
+    pytest.importorskip("onnx")
+    pytest.importorskip("onnxscript")
+    import onnx
+
+    agent = load_agent(sac[0])
+    path = agent.export(tmp_path / "policy.onnx")
+    onnx.checker.check_model(onnx.load(str(path)))
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["policy.onnx"]
+    ort = pytest.importorskip("onnxruntime")
+    obs = np.random.default_rng(1).normal(size=(6, 3)).astype(np.float32)
+    [actions] = ort.InferenceSession(str(path)).run(["action"], {"observation": obs})
+    assert np.allclose(actions, agent.act(obs), atol=1e-5)
