@@ -168,6 +168,7 @@ def _process_kept(cwd, argv: list[str], env: dict[str, str]):
     try:
         with _logging_kept(), _signals_kept(), _random_kept(), warnings.catch_warnings():
             os.environ.update(env)
+            torch.set_num_threads(1)  # as OMP_NUM_THREADS=1 gives a process of its own
             os.chdir(cwd)
             sys.argv[:] = argv
             yield

@@ -1,13 +1,11 @@
 """A three-trial Optuna study at tiny size: failed trials listed like the other launchers', a non-zero exit."""
 
 import json
-import os
 import re
-import subprocess
-import sys
 
 import pytest
 
+from tests.cli import cc_train_process
 from tests.conftest import tiny
 
 pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="the optuna extra (pip install '.[optuna]')")
@@ -18,11 +16,11 @@ TRIAL = [o for o in tiny(["collector.total_frames=100", "collector.init_random_f
 
 def test_an_optuna_study_lists_its_failed_trials_and_exits_non_zero(tmp_path):
     sweep = tmp_path / "study"
-    cmd = [sys.executable, "-m", "cc_torchrl.train", "-m", "hydra/sweeper=optuna", "hydra.sweeper.n_trials=3",
-           "hydra.sweeper.direction=maximize", "hydra.sweeper.max_failure_rate=1.0", "hydra.sweeper.sampler.seed=1",
-           "loss=td3", "loss.gamma=choice(0.9,1.5)", *TRIAL, f"hydra.sweep.dir={sweep}"]
-    env = {**os.environ, "HYDRA_FULL_ERROR": "0", "OMP_NUM_THREADS": "1"}
-    result = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=300)
+    # a process of its own: the plugin's imports (Optuna's, alembic's) are part of what its console shows
+    result = cc_train_process("-m", "hydra/sweeper=optuna", "hydra.sweeper.n_trials=3",
+                              "hydra.sweeper.direction=maximize", "hydra.sweeper.max_failure_rate=1.0",
+                              "hydra.sweeper.sampler.seed=1", "loss=td3", "loss.gamma=choice(0.9,1.5)", *TRIAL,
+                              f"hydra.sweep.dir={sweep}", cwd=tmp_path)
     assert result.returncode == 2, result.stderr[-3000:]
     finished = sorted(p.parent.name for p in sweep.glob("*/summary.json"))
     failed = sorted(p.name for p in sweep.iterdir() if p.name.isdigit() and p.name not in finished)

@@ -4,12 +4,10 @@ the other launchers. Skipped where the plugin is not installed (it is in no othe
 cloudpickle < 3)."""
 
 import json
-import os
-import subprocess
-import sys
 
 import pytest
 
+from tests.cli import python_m
 from tests.conftest import tiny
 
 pytest.importorskip("hydra_plugins.hydra_ray_launcher")
@@ -19,9 +17,8 @@ RAY = ["hydra/launcher=ray", "+hydra.launcher.ray.init.num_cpus=2", "+hydra.laun
 
 
 def run(module, *args, cwd):
-    env = {**os.environ, "HYDRA_FULL_ERROR": "0", "OMP_NUM_THREADS": "1"}
-    return subprocess.run([sys.executable, "-m", module, *args], cwd=cwd, env=env, capture_output=True, text=True,
-                          timeout=300)
+    """Ray's workers are processes of their own, whatever starts the sweep: the sweep too."""
+    return python_m(module, *args, cwd=cwd)
 
 
 def test_a_sweep_on_ray_writes_every_run_and_cc_report_reads_it(tmp_path):

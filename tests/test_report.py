@@ -3,8 +3,6 @@
 import json
 import os
 import statistics
-import subprocess
-import sys
 from importlib.metadata import entry_points
 from pathlib import Path
 
@@ -13,6 +11,7 @@ import yaml
 from matplotlib.image import imread
 
 from cc_torchrl.report import Run, group_runs, load_run, main
+from tests.cli import cc_train, python_m
 from tests.conftest import TINY
 
 # -- helpers ---------------------------------------------------------------------------------
@@ -76,10 +75,7 @@ def sweep(tmp_path_factory):
     sweep_dir = root / "multirun" / "day" / "time"
     drop = ("loss.num_samples", "checkpoint.every")
     overrides = [o for o in TINY if not o.startswith(drop)] + ["checkpoint.every=0"]
-    cmd = [sys.executable, "-m", "cc_torchrl.train", "-m", "loss=td3,sac", "seed=0,1", *overrides,
-           f"hydra.sweep.dir={sweep_dir}"]
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0"}
-    result = subprocess.run(cmd, cwd=root, env=env, capture_output=True, text=True, timeout=300)
+    result = cc_train("-m", "loss=td3,sac", "seed=0,1", *overrides, f"hydra.sweep.dir={sweep_dir}", cwd=root)
     assert result.returncode == 0, result.stdout[-3000:] + result.stderr[-3000:]
     return sweep_dir
 
@@ -115,10 +111,8 @@ def test_report_of_a_real_sweep(sweep, capsys):
 def test_python_m_with_output_paths(sweep, tmp_path):
     table, plot = tmp_path / "cmp.md", tmp_path / "figs" / "cmp.png"
     plot.parent.mkdir()
-    cmd = [sys.executable, "-m", "cc_torchrl.report", str(sweep / "0"), str(sweep / "2"),
-           "--table", str(table), "--plot", str(plot)]
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    result = subprocess.run(cmd, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=120)
+    result = python_m("cc_torchrl.report", str(sweep / "0"), str(sweep / "2"), "--table", str(table), "--plot",
+                      str(plot), cwd=tmp_path, timeout=120)
     assert result.returncode == 0, result.stderr
     rows = table_rows(table.read_text())
     assert [(r["loss.name"], r["seeds"], r["final 95% CI"]) for r in rows] == [("td3", "0", "—"), ("sac", "0", "—")]
