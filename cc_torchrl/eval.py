@@ -58,7 +58,7 @@ def _parser() -> argparse.ArgumentParser:
                         help="with --video, film the first K episodes only (default: all)")
     parser.add_argument("--export", default=None, metavar="PATH",
                         help="write the policy as a torch.export program (.pt2) or ONNX model (.onnx), and exit")
-    parser.add_argument("--device", default="cpu", help="where the policy runs (default cpu)")
+    parser.add_argument("--device", default="cpu", help="where the policy runs: cpu (the default), cuda, cuda:N, auto")
     return parser
 
 
@@ -105,13 +105,16 @@ def _evaluate(args: argparse.Namespace) -> int:
     from cc_torchrl.trainers.outputs import write_json
     from cc_torchrl.video import VideoError
 
+    from cc_torchrl.configs.devices import device_problem, resolve_device
+
+    problem = device_problem(args.device)
+    if problem is not None:
+        raise EvalError(f"--device={args.device!r} is not supported ({problem}); expected auto, cpu or an existing "
+                        "device.")
     try:
-        agent = load_agent(args.run_dir, args.checkpoint, device=args.device)
+        agent = load_agent(args.run_dir, args.checkpoint, device=resolve_device(args.device))
     except AgentError as err:
         raise EvalError(str(err)) from None
-    except (RuntimeError, ValueError) as err:  # a device that does not exist
-        raise EvalError(f"--device={args.device!r} is not supported ({' '.join(str(err).split())[:200]}); expected "
-                        "cpu or an existing device.") from None
     run_dir, cfg = Path(args.run_dir), agent.config
     name = agent.checkpoint.name
     print(f"cc-eval: {cfg.loss.name} on {cfg.env.name}, checkpoint {name} ({agent.frames} frames)", flush=True)
@@ -173,8 +176,8 @@ def _evaluate(args: argparse.Namespace) -> int:
     returns, lengths = [r for r, _ in episodes], [n for _, n in episodes]
     r_mean, r_std, r_min, r_max = _stats(returns)
     l_mean, l_std, l_min, l_max = _stats([float(n) for n in lengths])
-    print(f"return  mean {r_mean:.2f}  std {r_std:.2f}  min {r_min:.2f}  max {r_max:.2f}  ({args.episodes} episodes, "
-          f"seed {seed})")
+    episodes_text = f"{args.episodes} episode{'s' if args.episodes != 1 else ''}"
+    print(f"return  mean {r_mean:.2f}  std {r_std:.2f}  min {r_min:.2f}  max {r_max:.2f}  ({episodes_text}, seed {seed})")
     print(f"length  mean {l_mean:.1f}  std {l_std:.1f}  min {l_min:.0f}  max {l_max:.0f}")
     record = {
         "run_dir": str(run_dir), "checkpoint": str(agent.checkpoint), "frames": agent.frames,

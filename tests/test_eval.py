@@ -90,6 +90,7 @@ def test_bad_input_exits_2_with_one_line_and_writes_nothing(copy, tmp_path, caps
     _refused(capsys, [str(copy), "--episodes", "0"], r"--episodes=0 is not supported; expected an integer >= 1\.")
     _refused(capsys, [str(copy), "--episodes", "many"], r"invalid int value: 'many'")
     _refused(capsys, [str(copy), "--video-episodes", "2"], r"--video-episodes=2 without --video")
+    _refused(capsys, [str(copy), "--device", "tpu"], r"--device='tpu' is not supported \(.*\); expected auto, cpu")
     _refused(capsys, [str(copy), "--export", str(tmp_path / "no" / "p.pt2")],
              r"--export='.*/no/p.pt2' cannot be written \(its directory .* does not exist")
     monkeypatch.setitem(sys.modules, "pygame", None)  # a machine without the video extra's pygame
