@@ -517,24 +517,30 @@ class ActorCriticLoss(LossModule):
 
     def _critic_loss(
         self, tensordict: TensorDictBase, pred: Tensor, target: Tensor
-    ) -> tuple[Tensor, Tensor]:
+    ) -> tuple[Tensor, Tensor, Tensor]:
         """Distance between each critic and its target, summed over the ensemble.
 
         Writes ``|Q - y|`` (the largest over the ensemble) into ``tensordict`` under the
         priority key, and weights the reduction by the importance weights when present.
 
         Returns:
-            ``(loss, td_error)``.
+            ``(loss, td_error, squared)``: ``td_error`` is ``max_i |Q_i - y|`` per sample (the
+            priority written), ``squared`` is ``(Q_i - y)^2`` per critic and sample, detached
+            (the ``td_error`` of TorchRL's DDPG and TD3 metadata; with ``"l2"`` the loss's own
+            squares).
         """
         target = target.expand_as(pred)
         delta = pred - target
         if self.loss_function == "l2":
-            per_sample = delta.square().sum(0)  # what mse_loss computes, with delta reused
+            squares = delta.square()  # what mse_loss computes, with delta reused
+            per_sample = squares.sum(0)
+            squared = squares.detach()
         else:
             per_sample = distance_loss(pred, target, loss_function=self.loss_function).sum(0)
+            squared = delta.detach().square()
         td_error = delta.detach().abs().amax(0)
         tensordict.set(self.tensor_keys.priority, td_error)
-        return self._reduce(per_sample, tensordict), td_error
+        return self._reduce(per_sample, tensordict), td_error, squared
 
     def _reduce(self, loss: Tensor, tensordict: TensorDictBase) -> Tensor:
         weights = self._maybe_get_priority_weight(tensordict)

@@ -23,6 +23,12 @@ class DDPGLoss(ActorCriticLoss):
         y = r + \gamma (1 - \mathrm{term})\, Q^-(s', \pi^-(s')), \qquad
         L_Q = (Q(s, a) - y)^2, \qquad L_\pi = -Q(s, \pi(s)).
 
+    .. warning::
+        In place of ``torchrl.objectives.DDPGLoss``: ``delay_actor`` defaults to ``True``
+        here (the paper's target actor) and to ``False`` in TorchRL; pass
+        ``delay_actor=False`` for TorchRL's. ``loss_function`` is ``"l2"`` in both. Built by
+        TorchRL's trainer configs (``loss=cc_ddpg``), the loss takes TorchRL's defaults.
+
     Args:
         actor_network: deterministic actor writing the action under the ``action`` key.
         value_network: critic reading the observation and action and writing
@@ -44,9 +50,10 @@ class DDPGLoss(ActorCriticLoss):
 
     ``forward`` returns TorchRL's entries: ``loss_actor``, ``loss_value``, ``pred_value`` and
     ``target_value`` (one value per sample), ``pred_value_max`` and ``target_value_max``.
-    :meth:`value_loss` and :meth:`actor_loss` also return the detached diagnostics in their
-    metadata: ``q_mean``, ``q_max``, ``q_min``, ``target_mean``, ``td_error_mean``,
-    ``state_action_value_actor``. ``forward`` and :meth:`value_loss` write ``|Q - y|`` into
+    :meth:`value_loss`'s metadata holds TorchRL's entries -- those four and ``td_error``
+    (``(Q(s, a) - y)^2`` per sample) -- and ``next_state_value``; it and :meth:`actor_loss`'s
+    add the detached diagnostics ``q_mean``, ``q_max``, ``q_min``, ``target_mean``,
+    ``td_error_mean``, ``state_action_value_actor``. ``forward`` and :meth:`value_loss` write ``|Q - y|`` into
     the input under the priority key.
 
     .. note::
@@ -137,8 +144,9 @@ class DDPGLoss(ActorCriticLoss):
         Writes ``|Q(s, a) - y|`` under the priority key.
 
         Returns:
-            ``(loss, metadata)``; metadata holds ``target_value`` and ``next_state_value`` per
-            sample and the critic diagnostics.
+            ``(loss, metadata)``; metadata holds ``td_error``, ``pred_value``, ``target_value``
+            and ``next_state_value`` per sample, ``pred_value_max``, ``target_value_max`` and
+            the critic diagnostics.
         """
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
@@ -146,9 +154,16 @@ class DDPGLoss(ActorCriticLoss):
             next_value = self.critic_engine.q(next_td, self.target_critic_params, action=next_action)[0]
             target = self._bellman_target(tensordict, next_value)
         pred = self.critic_engine.q(tensordict, self.critic_params, detach=True)
-        loss, td_error = self._critic_loss(tensordict, pred, target)
+        loss, td_error, squared = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
-        metadata.update(pred_value=pred[0].detach(), target_value=target, next_state_value=next_value)
+        metadata.update(
+            td_error=squared[0],
+            pred_value=pred[0].detach(),
+            target_value=target,
+            next_state_value=next_value,
+            pred_value_max=metadata["q_max"],  # one critic: its largest Q(s, a)
+            target_value_max=target.max(),
+        )
         return loss, metadata
 
     @dispatch
@@ -165,15 +180,7 @@ class DDPGLoss(ActorCriticLoss):
         """
         loss_value, value_meta = self.value_loss(tensordict)
         loss_actor, _ = self.actor_loss(tensordict)
-        pred, target = value_meta["pred_value"], value_meta["target_value"]
+        entries = ("pred_value", "target_value", "pred_value_max", "target_value_max")
         return TensorDict(
-            {
-                "loss_actor": loss_actor,
-                "loss_value": loss_value,
-                "pred_value": pred,
-                "target_value": target,
-                "pred_value_max": pred.max(),
-                "target_value_max": target.max(),
-            },
-            [],
+            {"loss_actor": loss_actor, "loss_value": loss_value, **{key: value_meta[key] for key in entries}}, []
         )

@@ -478,7 +478,9 @@ class DeterministicActor:
             return layers, None, None
         low = params.get(("module", "1", f"{bounds_key}_low"))
         high = params.get(("module", "1", f"{bounds_key}_high"))
-        if low.dim() > 1:
+        if self.stacked:  # [P] (one bound for every dimension) or [P, A], against [P, N, A]
+            low, high = low.reshape(low.shape[0], 1, -1), high.reshape(high.shape[0], 1, -1)
+        elif low.dim() > 1:
             low, high = low.unsqueeze(-2), high.unsqueeze(-2)
         return layers, (high + low) / 2, (high - low) / 2
 

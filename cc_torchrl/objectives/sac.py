@@ -50,6 +50,14 @@ class SACLoss(ActorCriticLoss):
         L_\pi = \alpha \log \pi(\tilde a|s) - \min_i Q_i(s, \tilde a), \qquad
         L_\alpha = -\log\alpha \, (\log \pi(\tilde a|s) + \bar{\mathcal H}).
 
+    .. warning::
+        In place of ``torchrl.objectives.SACLoss``: ``loss_function`` defaults to ``"l2"``
+        here (the paper's squared error) and to ``"smooth_l1"`` in TorchRL, so with both
+        defaults the critic losses logged on the same data are about ``|Q - y|`` times apart
+        once the TD errors exceed 1. With the same ``loss_function`` they agree to float
+        rounding; pass ``loss_function="smooth_l1"`` for TorchRL's. Built by TorchRL's
+        trainer configs (``loss=cc_sac``), the loss takes TorchRL's default.
+
     Args:
         actor_network: a probabilistic actor (for instance a tanh-normal
             :class:`~torchrl.modules.ProbabilisticActor`, or one with a composite distribution
@@ -91,9 +99,11 @@ class SACLoss(ActorCriticLoss):
 
     ``forward`` returns TorchRL's entries: ``loss_actor``, ``loss_qvalue``, ``loss_alpha``,
     ``alpha`` and ``entropy`` (``-log pi`` averaged over the batch). :meth:`value_loss`'s
-    metadata adds ``target_value`` and ``next_state_value`` (one value per sample) and the
-    critic diagnostics; :meth:`actor_loss`'s adds ``log_std_mean`` (the actor's mean log
-    standard deviation, when its distribution exposes ``scale``).
+    metadata holds TorchRL's ``td_error`` (``max_i |Q_i(s, a) - y|``, the priority written),
+    ``target_value`` and ``next_state_value`` (one value per sample) and the critic
+    diagnostics; :meth:`actor_loss`'s holds TorchRL's ``log_prob`` and adds ``entropy`` and
+    ``log_std_mean`` (the actor's mean log standard deviation, when its distribution exposes
+    ``scale``).
 
     .. note::
         Deviations from the paper: none in the loss. As in TorchRL, ``loss_alpha`` takes the
@@ -336,8 +346,8 @@ class SACLoss(ActorCriticLoss):
         Writes ``max_i |Q_i(s, a) - y|`` under the priority key.
 
         Returns:
-            ``(loss, metadata)``; metadata holds ``target_value``, ``next_state_value`` and the
-            critic diagnostics.
+            ``(loss, metadata)``; metadata holds ``td_error``, ``target_value`` and
+            ``next_state_value`` per sample and the critic diagnostics.
         """
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
@@ -348,9 +358,9 @@ class SACLoss(ActorCriticLoss):
             next_value = F.sac_soft_value(next_q.amin(0), next_log_prob, self.alpha)
             target = self._bellman_target(tensordict, next_value)
         pred = self.critic_engine.q(tensordict, self.critic_params, detach=True)
-        loss, td_error = self._critic_loss(tensordict, pred, target)
+        loss, td_error, _ = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
-        metadata.update(target_value=target, next_state_value=next_value)
+        metadata.update(td_error=td_error, target_value=target, next_state_value=next_value)
         return loss, metadata
 
     def alpha_loss(

@@ -89,7 +89,9 @@ class SD3Loss(ActorCriticLoss):
         noise_clip: ``c`` in action units. Defaults to ``0.5``.
         importance_sampling: divide each weight by the density of its unclipped noise.
             Defaults to ``False`` (the paper's setting).
-        loss_function: critic distance. Defaults to ``"l2"``.
+        loss_function: critic distance. Defaults to ``"l2"`` (the paper's); TorchRL's
+            ``TD3Loss``, whose surface this loss follows, and the ``loss=cc_sd3`` option of
+            TorchRL's trainer configs default to ``"smooth_l1"``.
         delay_actor: keep target actors. Defaults to ``True``.
         delay_qvalue: keep target critics. Defaults to ``True``.
         gamma: refused, as by :class:`TD3Loss`.
@@ -103,9 +105,11 @@ class SD3Loss(ActorCriticLoss):
     ``forward`` returns the entries of :class:`TD3Loss`: ``loss_actor`` (both actors'
     losses summed), ``loss_qvalue`` (both critics' losses summed), ``pred_value``,
     ``state_action_value_actor``, and ``target_value`` and ``next_state_value`` of shape
-    ``[2, *batch]`` (critic 1's and critic 2's). :meth:`value_loss`'s metadata adds the
-    detached diagnostics of TD3 and ``effective_samples``, the mean Kish effective number
-    of samples of the softmax weights.
+    ``[2, *batch]`` (critic 1's and critic 2's). :meth:`value_loss`'s metadata holds the
+    entries of TorchRL's ``TD3Loss.value_loss``, one row per critic (``td_error``,
+    ``(Q_i(s, a) - y_i)^2``, ``pred_value``, ``target_value``, ``next_state_value``: ``[2,
+    *batch]``), the detached diagnostics of TD3 and ``effective_samples``, the mean Kish
+    effective number of samples of the softmax weights.
 
     .. note::
         Deviations from the reference implementation:
@@ -236,8 +240,9 @@ class SD3Loss(ActorCriticLoss):
             pair: ``None`` for both critics, ``0`` or ``1`` for one (the sequential schedule).
 
         Returns:
-            ``(loss, metadata)``; metadata holds ``target_value`` and ``next_state_value``
-            (``[P, *batch]``), ``effective_samples`` and the critic diagnostics.
+            ``(loss, metadata)``; metadata holds ``td_error``, ``pred_value``,
+            ``target_value`` and ``next_state_value`` (``[P, *batch]``), ``effective_samples``
+            and the critic diagnostics.
         """
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
@@ -253,9 +258,10 @@ class SD3Loss(ActorCriticLoss):
             next_value = (weights * q).sum(-1)  # [P, *B]
             target = self._bellman_target(tensordict, next_value)
         pred = self.critic_engine.q(tensordict, self._pairs(self.critic_params, pair), detach=True)  # critic i on (s, a): [P, *B]
-        loss, td_error = self._critic_loss(tensordict, pred, target)
+        loss, td_error, squared = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(
+            td_error=squared,
             pred_value=pred.detach(),
             target_value=target,
             next_state_value=next_value,

@@ -31,6 +31,14 @@ class TD3Loss(ActorCriticLoss):
     and :meth:`actor_loss` (and the target update) every ``d`` steps. :meth:`value_loss`
     writes the priority itself, so delayed updates and prioritized replay go together.
 
+    .. warning::
+        In place of ``torchrl.objectives.TD3Loss``: ``loss_function`` defaults to ``"l2"``
+        here (the paper's squared error) and to ``"smooth_l1"`` in TorchRL, so with both
+        defaults the critic losses logged on the same data are about ``|Q - y|`` times apart
+        once the TD errors exceed 1. With the same ``loss_function`` they agree to float
+        rounding; pass ``loss_function="smooth_l1"`` for TorchRL's. Built by TorchRL's
+        trainer configs (``loss=cc_td3``), the loss takes TorchRL's default.
+
     Args:
         actor_network: deterministic actor writing the action under the ``action`` key.
         qvalue_network: one critic (expanded to ``num_qvalue_nets`` independent re-initialisations) or a list
@@ -60,8 +68,10 @@ class TD3Loss(ActorCriticLoss):
     ``forward`` returns TorchRL's entries: ``loss_actor``, ``loss_qvalue``, ``pred_value``
     (``[num_qvalue_nets, *batch]``), ``state_action_value_actor`` (the mean of
     ``Q_1(s, pi(s))``), ``next_state_value`` and ``target_value`` (one value per sample).
-    :meth:`value_loss`'s metadata adds the detached diagnostics ``q_mean``, ``q_max``,
-    ``q_min``, ``q_gap`` (mean spread of the ensemble), ``target_mean`` and
+    :meth:`value_loss`'s metadata holds TorchRL's entries -- ``td_error`` (``(Q_i(s, a) - y)^2``,
+    ``[num_qvalue_nets, *batch]``, which TorchRL's ``TD3Trainer`` reads), ``pred_value``,
+    ``target_value``, ``next_state_value`` -- and the detached diagnostics ``q_mean``,
+    ``q_max``, ``q_min``, ``q_gap`` (mean spread of the ensemble), ``target_mean`` and
     ``td_error_mean``.
 
     .. note::
@@ -158,8 +168,9 @@ class TD3Loss(ActorCriticLoss):
         Writes ``max_i |Q_i(s, a) - y|`` under the priority key.
 
         Returns:
-            ``(loss, metadata)``; metadata holds ``target_value`` and ``next_state_value`` per
-            sample and the critic diagnostics.
+            ``(loss, metadata)``; metadata holds ``td_error`` and ``pred_value`` per critic and
+            sample, ``target_value`` and ``next_state_value`` per sample, and the critic
+            diagnostics.
         """
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
@@ -170,9 +181,9 @@ class TD3Loss(ActorCriticLoss):
             next_value = next_q.amin(0)
             target = self._bellman_target(tensordict, next_value)
         pred = self.critic_engine.q(tensordict, self.critic_params, detach=True)
-        loss, td_error = self._critic_loss(tensordict, pred, target)
+        loss, td_error, squared = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
-        metadata.update(pred_value=pred.detach(), target_value=target, next_state_value=next_value)
+        metadata.update(td_error=squared, pred_value=pred.detach(), target_value=target, next_state_value=next_value)
         return loss, metadata
 
     @dispatch
