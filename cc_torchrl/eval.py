@@ -44,7 +44,8 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
-    parser = _Parser(prog="cc-eval", description=__doc__.splitlines()[0].strip("`: "),
+    parser = _Parser(prog="cc-eval", description="Evaluate, film or export a trained run's policy (cc-train's run "
+                     "directory); the returns, lengths and videos go to RUN_DIR/eval/.",
                      formatter_class=argparse.RawDescriptionHelpFormatter,
                      epilog="Exit status: 0 done, 2 a bad run directory, checkpoint, option or output (one line).")
     parser.add_argument("run_dir", metavar="RUN_DIR", help="the run directory (cc-train's hydra.run.dir)")
