@@ -47,3 +47,21 @@ def test_eval_video_with_a_logger_that_cannot_take_videos_is_refused_before_any_
                                           r"through moviepy<2, which is not installed; expected it installed"):
         train(cfg, tmp_path)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_logger_that_takes_videos_gets_each_one_after_its_file(tmp_path):
+    import torch
+
+    from cc_torchrl.video import Mp4Sink
+
+    class Logger:  # the part of TorchRL's TensorBoard and W&B loggers the sink calls
+        calls = []
+
+        def log_video(self, name, video, step=None, **kwargs):
+            self.calls.append((name, tuple(video.shape), step, kwargs, sorted(p.name for p in tmp_path.iterdir())))
+
+    sink = Mp4Sink(fps=12, logger=Logger())
+    sink.path = tmp_path / "eval.mp4"
+    sink.log_video("eval/video", torch.zeros(1, 4, 3, 16, 16, dtype=torch.uint8), step=150)
+    assert Logger.calls == [("eval/video", (1, 4, 3, 16, 16), 150, {"fps": 12}, ["eval.mp4"])]
+    assert read_mp4_frames(tmp_path / "eval.mp4") == 4
