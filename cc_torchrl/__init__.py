@@ -4,7 +4,7 @@ The names below are imported on first use (:pep:`562`), so that ``cc-train --hel
 config schemas answer without importing torch.
 """
 
-import importlib
+from cc_torchrl._lazy import lazy_exports
 
 __version__ = "0.1.0"
 
@@ -20,13 +20,4 @@ _EXPORTS = {
 __all__ = [*_EXPORTS, "__version__"]
 
 
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        value = getattr(importlib.import_module(_EXPORTS[name]), name)
-        globals()[name] = value
-        return value
-    raise AttributeError(f"module 'cc_torchrl' has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *_EXPORTS})
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

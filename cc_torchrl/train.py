@@ -453,8 +453,11 @@ def main() -> None:
     os.environ.setdefault(_FULL_ERROR, "1" if os.environ.get("HYDRA_FULL_ERROR") == "1" else "0")
     user_value = os.environ.get("HYDRA_FULL_ERROR")
     os.environ["HYDRA_FULL_ERROR"] = "1"  # Hydra raises instead of printing its own block and exiting 1
+    from cc_torchrl.trainers.signals import StopSignals  # the standard library only: no wait for torch
+
     try:
-        run()
+        with StopSignals():  # before the pipeline is imported: a signal from here on stops the run, not the process
+            run()
         code = _sweep_outcome()  # a sweeper that tolerates failed trials (Optuna's max_failure_rate) returns
         if code is not None:
             sys.exit(code)

@@ -331,3 +331,19 @@ def test_gpu_check_on_a_device_gives_each_step_its_time_and_writes_what_it_has(t
     assert rows[1][:4] == ["SAC", "eager", "–", "skipped: 12 s of the budget for it, under the 25 s a run needs"]
     assert rows[4][-2:] == ["936", "0.75x"]  # 700 frames/s next to the published 936
     assert capsys.readouterr().err.startswith("error: 6 step(s) or run(s) gave no result: device facts: timed out")
+
+
+def test_signal_stress_signals_a_run_and_tabulates_what_it_did(tmp_path, capsys):
+    """The plumbing at the smallest size: a signal at once, before cc-train installs its handlers (the default
+    action ends the process), one row with its exit, time and leftover processes, and the table."""
+    from benchmarks import signal_stress
+
+    out = tmp_path / "stress.json"
+    status = signal_stress.main(["--collectors", "sync", "--moments", "1", "--horizon", "0.001", "--frames", "300",
+                                 "--no-resume", "--json", str(out), "--markdown", str(tmp_path / "stress.md")])
+    (row,) = json.loads(out.read_text())
+    assert row["setting"] == "sync" and not row["finished_before_signal"] and not row["hung"]
+    assert row["exit"] == -15 and row["left_processes"] == 0, row  # killed by SIGTERM's default action
+    assert status == 1 and not row["ok"], "a run killed before it could stop is not a clean stop"
+    (line,) = [r for r in table_rows((tmp_path / "stress.md").read_text()) if r[0] == "sync"]
+    assert line[1:3] == ["1", "1"] and line[-1] == "0 of 1", line

@@ -9,6 +9,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 def test_every_subpackage_is_listed_in_pyproject():
     listed = set(tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
-    found = {".".join(init.parent.relative_to(REPO).parts) for init in (REPO / "cc_torchrl").rglob("__init__.py")}
+    found = {".".join(init.parent.relative_to(REPO).parts)
+             for top in ("cc_torchrl", "hydra_plugins") for init in (REPO / top).rglob("__init__.py")}
     assert found - listed == set(), f"packages missing from pyproject.toml's [tool.setuptools] packages: {found - listed}"
-    assert listed - found == {"cc_torchrl.conf"}  # the configs, shipped from conf/ as cc_torchrl.conf
+    # the configs, shipped from conf/ as cc_torchrl.conf; Hydra's plugin namespace (no __init__.py of its own)
+    assert listed - found == {"cc_torchrl.conf", "hydra_plugins"}

@@ -12,12 +12,12 @@ from torchrl.data import (
     TensorDictReplayBuffer,
 )
 
-from cc_torchrl.data.collectors import COLLECTOR_KINDS, MULTIPROCESS_COLLECTORS, make_collector
+from cc_torchrl.data.collectors import COLLECTOR_KINDS, MULTIPROCESS_COLLECTORS, make_collector, shutdown_collector
 from cc_torchrl.data.nstep import NStepTransitions
 
 __all__ = [
     "make_replay_buffer", "anneal_priority_beta", "NStepTransitions", "REPLAY_KINDS", "STORAGE_KINDS",
-    "make_collector", "COLLECTOR_KINDS", "MULTIPROCESS_COLLECTORS",
+    "make_collector", "shutdown_collector", "COLLECTOR_KINDS", "MULTIPROCESS_COLLECTORS",
 ]
 
 #: Replay buffers ``replay.name`` can name.

@@ -13,7 +13,7 @@ from torchrl.collectors import Collector, MultiAsyncCollector, MultiSyncCollecto
 from torchrl.envs import EnvBase
 from torchrl.weight_update import SharedMemWeightSyncScheme
 
-__all__ = ["COLLECTOR_KINDS", "MULTIPROCESS_COLLECTORS", "make_collector"]
+__all__ = ["COLLECTOR_KINDS", "MULTIPROCESS_COLLECTORS", "make_collector", "shutdown_collector"]
 
 #: Collectors ``collector.name`` can name: ``sync`` steps the environment in this process, between
 #: updates; ``multi_sync`` steps one copy per worker process and gathers one batch from all of
@@ -82,6 +82,29 @@ def make_collector(kind: str, make_env: Callable[[], EnvBase], policy, *, num_wo
     collector_class = MultiSyncCollector if kind == "multi_sync" else MultiAsyncCollector
     kwargs.setdefault("weight_sync_schemes", {"policy": SharedMemWeightSyncScheme(atomic=True)})
     return collector_class([make_env] * num_workers, policy, **kwargs)
+
+
+def shutdown_collector(collector, *, timeout: float | None = None) -> None:
+    """Shut ``collector`` down, then the weight-sync schemes it was given.
+
+    TorchRL's multi-process collectors leave their schemes to the garbage collector, whose
+    ``__del__`` puts a "stop" on a multiprocessing queue, which starts that queue's feeder thread.
+    When that happens while the interpreter exits (the collector kept alive until then, by a
+    traceback for one), the new thread never starts and the process never exits. Shutting the
+    schemes down here, while the interpreter runs, leaves their ``__del__`` nothing to do.
+
+    Args:
+        collector: a collector :func:`make_collector` built.
+        timeout: ``multi_sync`` and ``async``: seconds the workers get to exit before they are
+            terminated, then killed (TorchRL's default: 10).
+    """
+    if isinstance(collector, (MultiSyncCollector, MultiAsyncCollector)):
+        collector.shutdown(**({} if timeout is None else {"timeout": timeout}))
+    else:
+        collector.shutdown()
+    # TorchRL keeps the schemes a collector was given in this attribute (a test pins it)
+    for scheme in (getattr(collector, "_weight_sync_schemes", None) or {}).values():
+        scheme.shutdown()
 
 
 def _ray_collector(make_env: Callable[[], EnvBase], policy, *, num_workers: int, address: str | None, **kwargs):

@@ -1,21 +1,28 @@
-"""The update step, the training loop, evaluation, checkpoints and the builders."""
+"""The update step, the training loop, evaluation, checkpoints and the builders.
 
-from cc_torchrl.trainers.builders import build_loss, build_optimizers, build_policy, build_target_updater
-from cc_torchrl.trainers.evaluation import evaluate
-from cc_torchrl.trainers.health import HealthMonitor
-from cc_torchrl.trainers.loop import ConfigError, TrainingInterrupted, train
-from cc_torchrl.trainers.update import NonFiniteError, UpdateStep
+The names below are imported on first use (:pep:`562`): ``cc-train`` imports
+:mod:`cc_torchrl.trainers.signals` before anything heavy, to keep a signal that arrives while
+torch is imported.
+"""
 
-__all__ = [
-    "UpdateStep",
-    "train",
-    "evaluate",
-    "ConfigError",
-    "NonFiniteError",
-    "TrainingInterrupted",
-    "HealthMonitor",
-    "build_loss",
-    "build_policy",
-    "build_optimizers",
-    "build_target_updater",
-]
+from cc_torchrl._lazy import lazy_exports
+
+#: name -> the module it comes from
+_EXPORTS = {
+    "UpdateStep": "cc_torchrl.trainers.update",
+    "NonFiniteError": "cc_torchrl.trainers.update",
+    "train": "cc_torchrl.trainers.loop",
+    "ConfigError": "cc_torchrl.trainers.loop",
+    "TrainingInterrupted": "cc_torchrl.trainers.loop",
+    "evaluate": "cc_torchrl.trainers.evaluation",
+    "HealthMonitor": "cc_torchrl.trainers.health",
+    "build_loss": "cc_torchrl.trainers.builders",
+    "build_policy": "cc_torchrl.trainers.builders",
+    "build_optimizers": "cc_torchrl.trainers.builders",
+    "build_target_updater": "cc_torchrl.trainers.builders",
+}
+
+__all__ = list(_EXPORTS)
+
+
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)

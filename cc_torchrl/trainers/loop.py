@@ -47,7 +47,7 @@ from cc_torchrl.configs.devices import resolve_device
 from cc_torchrl.configs.errors import ConfigError
 from cc_torchrl.configs.validation import check_with_env, validate
 from cc_torchrl.data import (MULTIPROCESS_COLLECTORS, NStepTransitions, anneal_priority_beta, make_collector,
-                             make_replay_buffer)
+                             make_replay_buffer, shutdown_collector)
 from cc_torchrl.envs import check_env, env_spec, make_env, observation_stats
 from cc_torchrl.trainers.builders import build_loss, build_optimizers, build_policy, build_target_updater
 from cc_torchrl.trainers.checkpoint import (CheckpointDamaged, best_checkpoint, load_checkpoint, read_manifest,
@@ -69,6 +69,10 @@ __all__ = ["ConfigError", "TrainingInterrupted", "Run", "train", "resolve_device
            "reads_episode_starts"]
 
 log = logging.getLogger("cc_torchrl")
+
+#: seconds a signal's stop gives the collector's workers to exit (TorchRL's shutdown: asked, then
+#: terminated at 80% of it, killed at 95%); its default, 10 s, would spend a scheduler's grace period
+SIGNAL_SHUTDOWN_S = 3.0
 
 
 def total_frames_of(cfg: DictConfig) -> int:
@@ -144,47 +148,52 @@ class Run:
 
     def run(self) -> dict:
         """Train to the budget; returns the summary (also written to ``summary.json``)."""
-        self.collector = self._make_collector()
-        self.watch = WorkerWatch(getattr(self.collector, "procs", ()) if self.multi else ())
-        self.state.start_segment()  # this segment's wall time, and its steps' seconds, count from here
-        clock = self.state.clock
-        batches = iter(self.collector)
-        progress = Progress(self.total, self.state.frames)
-        dead_workers = False
-        with StopSignals() as self.stop, (self.watch if self.multi else contextlib.nullcontext()):
-            try:
-                while self.state.frames < self.total:
-                    with clock("collect"):
-                        batch = self.collect(batches)
-                    if batch is None:
-                        break
-                    with clock("store"):
-                        self.store(batch)
-                    with clock("update"):
-                        self.update_networks(batch.numel())
-                    self.report()
-                    if self.stop.signum is not None:
-                        break
-                    self.evaluate_when_due()
-                    self.checkpoint_when_due()
-                    progress.update(self.state.frames, batch.numel(), self._last_return())
-                    if self.stop.signum is not None:
-                        break
-            except WorkerWatch.WorkerDied as died:
-                dead_workers = True
-                path, now = self.emergency_checkpoint()
-                recorded = worker_env_error(self.worker_errors)
-                if recorded is not None:  # the worker's environment raised: name its call
-                    raise EnvCrashError(self.cfg.env.name, recorded[0], recorded[1], self.state.frames, path,
-                                        now) from None
-                raise WorkerDiedError(died.worker + 1, self.cfg.collector.num_workers, died.pid, died.exitcode,
-                                      self.state.frames, path, now) from None
-            finally:
-                progress.close()
-                self._close_collector(dead_workers)
-            if self.stop.signum is not None:
+        # cc-train's signal handlers, active since start-up (a signal before this point stops the run here)
+        with StopSignals.current() as self.stop:
+            if self.stop.signum is not None:  # a signal during start-up: stop before any worker starts
                 self.stop_on_signal()
-            return self.finish()
+            self.collector = self._make_collector()
+            self.stop.claim()  # collector=ray: Ray sets its own SIGTERM handler as it starts
+            self.watch = WorkerWatch(getattr(self.collector, "procs", ()) if self.multi else ())
+            self.state.start_segment()  # this segment's wall time, and its steps' seconds, count from here
+            clock = self.state.clock
+            batches = iter(self.collector)
+            progress = Progress(self.total, self.state.frames)
+            dead_workers = False
+            with (self.watch if self.multi else contextlib.nullcontext()):
+                try:
+                    while self.state.frames < self.total and self.stop.signum is None:
+                        with clock("collect"):
+                            batch = self.collect(batches)
+                        if batch is None:
+                            break
+                        with clock("store"):
+                            self.store(batch)
+                        with clock("update"):
+                            self.update_networks(batch.numel())
+                        self.report()
+                        if self.stop.signum is not None:
+                            break
+                        self.evaluate_when_due()
+                        self.checkpoint_when_due()
+                        progress.update(self.state.frames, batch.numel(), self._last_return())
+                        if self.stop.signum is not None:
+                            break
+                    if self.stop.signum is not None:  # the checkpoint first, then the workers' shutdown
+                        self.stop_on_signal()
+                except WorkerWatch.WorkerDied as died:
+                    dead_workers = True
+                    path, now = self.emergency_checkpoint()
+                    recorded = worker_env_error(self.worker_errors)
+                    if recorded is not None:  # the worker's environment raised: name its call
+                        raise EnvCrashError(self.cfg.env.name, recorded[0], recorded[1], self.state.frames, path,
+                                            now) from None
+                    raise WorkerDiedError(died.worker + 1, self.cfg.collector.num_workers, died.pid, died.exitcode,
+                                          self.state.frames, path, now) from None
+                finally:
+                    progress.close()
+                    self._close_collector(dead_workers)
+                return self.finish()
 
     # -- the steps -----------------------------------------------------------------------------
 
@@ -483,12 +492,14 @@ class Run:
                             path, now) from None
 
     def _close_collector(self, dead_workers: bool) -> None:
-        if dead_workers or self.watch.dead is not None:
+        dead = dead_workers or self.watch.dead is not None
+        if dead:  # the others are killed too: the run ends on the dead one
             for proc in getattr(self.collector, "procs", ()):
                 if proc.is_alive():
                     proc.kill()
-        else:
-            self.collector.shutdown()
+        # stopping on a signal or a dead worker: a straggling worker is terminated after a few seconds
+        quick = dead or self.stop.signum is not None
+        shutdown_collector(self.collector, timeout=SIGNAL_SHUTDOWN_S if quick else None)
 
     def _last_return(self) -> float | None:
         return self.state.curve[-1][1] if self.state.curve else None

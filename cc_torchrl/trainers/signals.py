@@ -1,12 +1,25 @@
-"""Signals: SIGTERM and SIGINT stop a run between updates, with a final checkpoint."""
+"""Signals: SIGTERM and SIGINT stop a run between updates, with a final checkpoint.
+
+A signal is never lost: ``cc-train`` installs the handlers before it imports the pipeline, so a
+signal during start-up is kept and the loop stops at its first check; while the collector's
+worker processes start, the signals are blocked in the starting thread, not ignored, so one that
+arrives then waits for the handler instead of vanishing. A second signal ends the process at
+once (:meth:`StopSignals.force`).
+"""
 
 from __future__ import annotations
 
 import contextlib
+import logging
+import multiprocessing
+import os
 import signal
+import sys
 import threading
 
 __all__ = ["TrainingInterrupted", "StopSignals", "workers_ignore_stop_signals"]
+
+log = logging.getLogger("cc_torchrl")
 
 
 class TrainingInterrupted(Exception):
@@ -27,44 +40,91 @@ class TrainingInterrupted(Exception):
 class StopSignals:
     """While active, SIGTERM and SIGINT only set ``signum``; the loop stops between updates.
 
-    A second SIGINT raises ``KeyboardInterrupt`` at once (Ctrl-C twice: stop without waiting).
-    Signal handlers can only be installed from the main thread; elsewhere this does nothing.
+    A second signal, of either kind, ends the process at once (:meth:`force`). Entering an active
+    instance again is a no-op, and :meth:`current` returns the active one: ``cc-train`` enters one
+    before it imports the pipeline, and the loop enters it again. Signal handlers can only be
+    installed from the main thread; elsewhere this does nothing.
+
+    Examples:
+        >>> with StopSignals() as stop:
+        ...     os.kill(os.getpid(), signal.SIGTERM)
+        ...     stop.signum == signal.SIGTERM, StopSignals.current() is stop
+        (True, True)
+        >>> StopSignals.current() is stop
+        False
     """
 
     SIGNALS = (signal.SIGTERM, signal.SIGINT)
+    _active: StopSignals | None = None
 
     def __init__(self) -> None:
         self.signum: int | None = None
         self._previous: dict = {}
+        self._depth = 0
+
+    @classmethod
+    def current(cls) -> StopSignals:
+        """The active instance, or a new one."""
+        return cls._active if cls._active is not None else cls()
 
     def _handle(self, signum, frame) -> None:
-        if signum == signal.SIGINT and self.signum is not None:
-            raise KeyboardInterrupt
+        if self.signum is not None:
+            self.force(signum)
         self.signum = signum
 
+    @staticmethod
+    def force(signum: int) -> None:
+        """End the process now: kill the worker processes it started, then exit with 128 + ``signum``
+        (130 for SIGINT, 143 for SIGTERM) without waiting for anything. Nothing is left half-written
+        under its own name: checkpoints and outputs are written under temporary names and renamed."""
+        name = signal.Signals(signum).name
+        print(f"cc-train: second signal ({name}): exiting now, without waiting; the newest complete checkpoint "
+              "is intact (resume=true continues from it).", file=sys.stderr, flush=True)
+        for child in multiprocessing.active_children():
+            child.kill()
+        for handler in logging.getLogger().handlers:
+            with contextlib.suppress(Exception):
+                handler.flush()
+        os._exit(128 + signum)
+
+    def claim(self) -> None:
+        """Install the handlers again where a library replaced them while active (``ray.init`` sets its own
+        SIGTERM handler, which exits the process)."""
+        if self._depth and threading.current_thread() is threading.main_thread():
+            for sig in self.SIGNALS:
+                signal.signal(sig, self._handle)
+
     def __enter__(self) -> StopSignals:
-        if threading.current_thread() is threading.main_thread():
+        self._depth += 1
+        if self._depth == 1 and threading.current_thread() is threading.main_thread():
             for sig in self.SIGNALS:
                 self._previous[sig] = signal.signal(sig, self._handle)
+            StopSignals._active = self
         return self
 
     def __exit__(self, *exc) -> None:
+        self._depth -= 1
+        if self._depth:
+            return
         for sig, handler in self._previous.items():
             signal.signal(sig, handler)
         self._previous.clear()
+        if StopSignals._active is self:
+            StopSignals._active = None
 
 
 @contextlib.contextmanager
 def workers_ignore_stop_signals():
-    """Start worker processes with SIGINT and SIGTERM ignored (an ignored signal stays ignored
-    across fork and exec), so that Ctrl-C, which reaches the whole process group, stops the
-    main process between batches instead of killing the workers under it."""
+    """Start worker processes with SIGINT and SIGTERM blocked: a blocked signal stays blocked across
+    fork and exec, so that Ctrl-C, which reaches the whole process group, stops the main process
+    between batches instead of killing the workers under it. Here the signals are blocked, not
+    ignored: one that arrives while the workers start is kept (delivered when they are unblocked,
+    or at once on another thread), so it still stops the run."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    previous = {sig: signal.signal(sig, signal.SIG_IGN) for sig in StopSignals.SIGNALS}
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, StopSignals.SIGNALS)
     try:
         yield
     finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
