@@ -202,10 +202,14 @@ def write_table(results: list[dict], path: Path) -> str:
 
 
 def plot(results: list[dict], path: Path) -> None:
+    """One panel per environment; in each, one line per loss and setting: the mean over its seeds with the
+    bootstrap interval of that mean shaded, drawn as ``cc-report`` draws a group (SB3's dashed)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from cc_torchrl.report import CONFIDENCE, Group, Run, draw_groups
 
     envs = sorted({r["env"] for r in results})
     cols = min(len(envs), 2)
@@ -214,16 +218,15 @@ def plot(results: list[dict], path: Path) -> None:
     for ax in axes.flat[len(envs):]:
         ax.set_visible(False)
     for ax, env in zip(axes.flat, envs):
+        groups: dict[str, tuple[Group, bool]] = {}
         for r in sorted((r for r in results if r["env"] == env), key=run_key):
-            frames, returns = zip(*r["curve"], strict=True)
-            label = " ".join(x for x in (r["loss"], r.get("tag", ""), "(SB3)" if r.get("impl") == "sb3" else "") if x)
-            ax.plot(frames, returns, marker=".", linestyle="--" if r.get("impl") == "sb3" else "-",
-                    label=f"{label} seed {r['seed']}")
-        ax.set_title(env)
-        ax.set_xlabel("environment frames")
-        ax.set_ylabel("evaluation return")
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+            sb3 = r.get("impl") == "sb3"
+            label = " ".join(x for x in (r["loss"], r.get("tag", ""), "(SB3)" if sb3 else "") if x)
+            group, _ = groups.setdefault(label, (Group({"setting": label}), sb3))
+            group.runs.append(Run(Path(label), {}, r, tuple(map(tuple, r["curve"]))))
+        draw_groups(ax, [g for g, _ in groups.values()], labels=list(groups),
+                    styles=["--" if sb3 else "-" for _, sb3 in groups.values()])
+        ax.set_title(f"{env}: mean over seeds, shaded {CONFIDENCE:.0%} bootstrap CI", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)

@@ -50,8 +50,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["ReportError", "UnfinishedRun", "Run", "Group", "find_runs", "load_run", "group_runs", "markdown_report", "plot_groups",
-           "main"]
+__all__ = ["ReportError", "UnfinishedRun", "Run", "Group", "find_runs", "load_run", "group_runs", "markdown_report",
+           "draw_groups", "plot_groups", "main"]
 
 #: confidence level of the bootstrap intervals
 CONFIDENCE = 0.95
@@ -498,29 +498,46 @@ def markdown_report(keys: Sequence[str], groups: Sequence[Group], plot: str | No
     return "\n".join(lines) + "\n"
 
 
-def plot_groups(groups: Sequence[Group], path: str | Path) -> None:
-    """One PNG: each group's evaluation return against frames, the mean over its seeds as a
-    line and the bootstrap interval of that mean shaded, one colour per group."""
-    from matplotlib.figure import Figure
+def draw_groups(ax, groups: Sequence[Group], labels: Sequence[str] | None = None,
+                styles: Sequence[str] | None = None) -> None:
+    """On the Matplotlib axes ``ax``: each group's evaluation return against frames, the mean over its
+    seeds as a line and the bootstrap interval of that mean shaded, one colour per group.
 
-    fig = Figure(figsize=(7, 4.5))
-    ax = fig.subplots()
-    colours = [f"C{i % 10}" for i in range(len(groups))]
-    for group, colour in zip(groups, colours, strict=True):
+    Args:
+        groups: the groups to draw.
+        labels: each group's legend text (default: its :meth:`Group.label`), followed by its seeds' count.
+        styles: each group's line style (default: solid).
+    """
+    labels = [g.label() for g in groups] if labels is None else labels
+    styles = ["-"] * len(groups) if styles is None else styles
+    from matplotlib import colormaps
+
+    palette = colormaps["tab10" if len(groups) <= 10 else "tab20"]  # a colour of its own for each group
+    for i, (group, label, style) in enumerate(zip(groups, labels, styles, strict=True)):
+        colour = palette(i % palette.N)
         points = _group_curve(group)
         frames = [p[0] for p in points]
-        ax.plot(frames, [p[1] for p in points], marker="o", markersize=3, color=colour,
-                label=f"{group.label()} ({_plural(len(group.runs), 'seed')})")
+        ax.plot(frames, [p[1] for p in points], marker="o", markersize=3, color=colour, linestyle=style,
+                label=f"{label} ({_plural(len(group.runs), 'seed')})")
         shaded = [p for p in points if p[2] is not None]
         if shaded:
             ax.fill_between([p[0] for p in shaded], [p[2] for p in shaded], [p[3] for p in shaded], color=colour,
                             alpha=0.2, linewidth=0)
-    envs = sorted({run.env for group in groups for run in group.runs})
-    ax.set_title(f"{', '.join(envs)}: mean over seeds, shaded {CONFIDENCE:.0%} bootstrap CI", fontsize=10)
     ax.set_xlabel("environment frames")
     ax.set_ylabel("evaluation return")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
+
+
+def plot_groups(groups: Sequence[Group], path: str | Path) -> None:
+    """One PNG of :func:`draw_groups`, titled with the environments."""
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 4.5))
+    ax = fig.subplots()
+    draw_groups(ax, groups)
+    envs = sorted({run.env for group in groups for run in group.runs})
+    ax.set_title(f"{', '.join(envs)}: mean over seeds, shaded {CONFIDENCE:.0%} bootstrap CI", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
 
