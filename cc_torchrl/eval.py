@@ -28,10 +28,9 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-__all__ = ["main", "EvalError"]
+from cc_torchrl.exits import EXIT_USER_ERROR  # a user error's status, as cc-train's and cc-report's
 
-#: exit status of a user error (as cc-train's and cc-report's)
-EXIT_USER_ERROR = 2
+__all__ = ["main", "EvalError"]
 
 
 class EvalError(ValueError):

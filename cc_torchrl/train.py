@@ -8,16 +8,11 @@ Examples::
     cc-train resume=true hydra.run.dir=outputs/<date>/<time>   # continue a stopped run, with its own config
     cc-train resume=true hydra.run.dir=... optim.lr=1e-4       # ... with a lower learning rate
 
-Exit status: 0 when the run completes, or when SIGTERM stopped it after a final checkpoint;
-2 for a user error (a config value, the environment, an output directory that cannot be
-written, ``resume=true`` with nothing intact to resume), reported as one line without a
-traceback (``HYDRA_FULL_ERROR=1`` shows it) and before anything is written; 3 when a NaN or Inf
-loss or gradient, or a NaN or Inf observation or reward from the environment, stopped the run
-(the last checkpoint holds no trace of it); 4 when the environment raised or a collector worker
-died mid-run (a checkpoint of the progress so far is written first); 5 when the run directory
-could not be written mid-run (a full disk: everything written before is kept); 130 after
-SIGINT (Ctrl-C), which also writes a final checkpoint first. Errors Hydra finds while composing
-the config (a wrong type, an unknown key, an option that does not exist) are user errors too.
+Exit status: one per outcome, in :data:`cc_torchrl.exits.EXIT_STATUSES` (also in ``--help``).
+A user error (a config value, the environment, an output directory that cannot be written,
+``resume=true`` with nothing intact to resume, or an error Hydra finds while composing the config)
+is reported as one line without a traceback (``HYDRA_FULL_ERROR=1`` shows it) and before anything
+is written.
 
 A sweep (``-m``) runs every job; the failed ones are listed at the end, with their exit status and
 directory, and the sweep exits with the status of the first failed job.
@@ -49,15 +44,16 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from cc_torchrl.configs import register_configs
 from cc_torchrl.configs.schema import ConfigError
+# the exit status per outcome, defined once (its table is also in --help and the docs)
+from cc_torchrl.exits import (EXIT_ENV_CRASH, EXIT_NON_FINITE, EXIT_OUTPUT, EXIT_SIGINT, EXIT_USER_ERROR,
+                              exit_statuses_text)
 
 __all__ = ["main", "run", "help_text", "compose_error", "JobFailed"]
 
 log = logging.getLogger("cc_torchrl")
 
 register_configs()
-
-#: exit status per outcome (see the module docstring)
-EXIT_USER_ERROR, EXIT_NON_FINITE, EXIT_ENV_CRASH, EXIT_OUTPUT, EXIT_SIGINT = 2, 3, 4, 5, 130
+OmegaConf.register_new_resolver("cc.exit_statuses", exit_statuses_text, replace=True)  # for --help's header
 
 #: the user's own ``HYDRA_FULL_ERROR``, for this process and the ones it starts (:func:`main` has Hydra
 #: raise every error, so that each one is reported here, in one line)

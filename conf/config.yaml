@@ -25,8 +25,7 @@ hydra:
     app_name: cc-train
     header: |
       cc-train: off-policy continuous control (DDPG, TD3, SAC, SD3) on TorchRL.
-      Exit status: 0 done, 2 a bad config or environment (one line), 3 non-finite, 4 the environment
-      crashed or a worker died, 5 the output is not writable, 130 Ctrl-C.
+      ${cc.exit_statuses:}
     footer: |
       Examples: cc-train loss=td3 env=hopper | cc-train experiment=td3_paper env=halfcheetah |
       cc-train -m loss=td3,sac seed=0,1,2 | cc-train resume=true hydra.run.dir=<the run's directory>
