@@ -162,7 +162,207 @@ class BenchmarkResults(SphinxDirective):
         return container.children
 
 
+# -- the learning table, row by row: algorithm pages, getting started ----------------------------
+
+LEARNING = RESULTS / "learning.md"
+LEARNING_JSON = RESULTS / "learning.json"
+#: the columns of benchmarks/results/learning.md, by the short names the role and directives use
+COLUMNS = {"env": "env", "loss": "loss", "variant": "variant", "seeds": "seeds", "frames": "frames",
+           "final eval return (mean ± std)": "final", "best": "best",
+           "Stable-Baselines3, same settings (seeds)": "sb3", "published at 100k": "published",
+           "wall s": "wall_s", "frames/s": "fps"}
+
+
+def learning_table() -> tuple[list[str], list[dict], dict[tuple[str, str, str], str]]:
+    """``benchmarks/results/learning.md`` read back: its header, its rows and each row's command.
+
+    A row is a dict keyed by the short names of :data:`COLUMNS`; the commands are keyed by
+    ``(env, loss, variant)``, variant ``"–"`` for the plain runs, and hold only cc-train's.
+    """
+    header: list[str] = []
+    rows: list[dict] = []
+    commands: dict[tuple[str, str, str], str] = {}
+    for line in LEARNING.read_text().splitlines():
+        line = line.strip()
+        if line.startswith("|"):
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            if all(set(c) <= set("-: ") for c in cells):
+                continue
+            if not header:
+                header = cells
+                continue
+            rows.append({COLUMNS.get(h, h): c for h, c in zip(header, cells)})
+        elif line.startswith("- ") and ": `" in line and "(Stable-Baselines3)" not in line:
+            label, _, command = line[2:].partition(": `")
+            env, loss, *variant = label.split(" ")
+            commands[(env, loss, variant[0] if variant else "–")] = command.rstrip("`")
+    return header, rows, commands
+
+
+def learning_row(env: str, loss: str, variant: str = "–") -> dict:
+    for row in learning_table()[1]:
+        if (row["env"], row["loss"], row["variant"]) == (env, loss, variant):
+            return row
+    raise KeyError(f"benchmarks/results/learning.md has no row {env} {loss} {variant}")
+
+
+def _mean(cell: str) -> float:
+    return float(cell.split("±")[0])
+
+
+def learning_value(env: str, loss: str, field: str, variant: str = "–") -> str:
+    """One figure of the learning table, as a page states it.
+
+    ``final``, ``best``, ``sb3``: the mean, rounded to a whole return; ``seeds``, ``frames``,
+    ``published``, ``fps``: as in the table (``frames`` with a thousands separator);
+    ``std``: the standard deviation over seeds of the final return; ``minutes``: the wall time in whole minutes; ``hours``: in hours, one decimal;
+    ``million_hours``: the hours a million frames take at the row's frames/s.
+    """
+    row = learning_row(env, loss, variant)
+    if field in ("final", "best", "sb3") and row[field] != "–":
+        return f"{_mean(row[field]):.0f}"
+    if field == "frames":
+        return f"{int(row['frames']):,}"
+    if field == "std":  # the spread over seeds of the final return
+        return f"{float(row['final'].split('±')[1]):.0f}"
+    if field == "minutes":
+        return f"{float(row['wall_s']) / 60:.0f}"
+    if field == "hours":
+        return f"{float(row['wall_s']) / 3600:.1f}"
+    if field == "million_hours":  # a million frames at the row's frames/s
+        return f"{1e6 / float(row['fps']) / 3600:.0f}"
+    return row[field]
+
+
+def learning_role(name, rawtext, text, lineno, inliner, options=None, content=None):
+    """``:cc-learning:`HalfCheetah-v5 td3 final``` (variant optional, last): one figure of the table."""
+    parts = text.split()
+    try:
+        env, loss, field, *variant = parts
+        value = learning_value(env, loss, field, *variant)
+    except (ValueError, KeyError) as error:
+        msg = inliner.reporter.error(f"cc-learning: {text!r}: {error}", line=lineno)
+        return [inliner.problematic(rawtext, rawtext, msg)], [msg]
+    env_ = inliner.document.settings.env
+    env_.note_dependency(str(LEARNING))
+    return [nodes.Text(value)], []
+
+
+class LearningRows(SphinxDirective):
+    """``.. cc-learning-rows:: <loss>``: that loss's rows of the learning table, with the commands.
+
+    The rows are those of ``benchmarks/results/learning.md`` without a variant; the sentence
+    above the table says how many frames, seeds and MuJoCo tasks the figures rest on.
+    """
+
+    required_arguments = 1
+
+    def run(self) -> list[nodes.Node]:
+        loss = self.arguments[0]
+        self.env.note_dependency(str(LEARNING))
+        header, rows, commands = learning_table()
+        rows = [r for r in rows if r["loss"] == loss and r["variant"] == "–"]
+        if not rows:
+            raise self.error(f"cc-learning-rows: benchmarks/results/learning.md has no row for {loss}")
+        shown = ["env", "seeds", "frames", "final", "best", "sb3", "published", "wall_s"]
+        titles = {v: k for k, v in COLUMNS.items()}
+        mujoco = [r for r in rows if r["env"] not in ("Pendulum-v1", "InvertedPendulum-v5")]
+        lines: list[str] = []
+        if mujoco:
+            seeds = sorted({int(r["seeds"]) for r in mujoco})
+            seeds_text = str(seeds[0]) if len(seeds) == 1 else f"{seeds[0]} to {seeds[-1]}"
+            frames = sorted({int(r["frames"]) for r in mujoco})
+            tasks = " and ".join(r["env"] for r in mujoco)
+            lines += [f"The MuJoCo figures are short runs: {frames[-1]:,} frames, {seeds_text} seeds, on two tasks "
+                      f"({tasks}). They show that the loss learns as published; they are not a full benchmark.", ""]
+        lines += [".. list-table::", "   :header-rows: 1", ""]
+        lines.append(f"   * - {titles[shown[0]]}")
+        lines += [f"     - {titles[c]}" for c in shown[1:]]
+        for row in rows:
+            lines.append(f"   * - {row[shown[0]]}")
+            lines += [f"     - {row[c]}" for c in shown[1:]]
+        lines += ["", "The commands, each seed in braces:", ""]
+        for row in rows:
+            command = commands.get((row["env"], loss, "–"))
+            if command:
+                lines += [f"* {row['env']}: ``{command}``"]
+        lines += ["", f"From ``benchmarks/results/learning.md``; :doc:`/results` has every algorithm side by side "
+                  "and how the runs were made.", ""]
+        container = nodes.Element()
+        nested_parse_with_titles(self.state, StringList(lines, source="<cc-learning-rows>"), container)
+        return container.children
+
+
+def composed_config(command: str) -> dict:
+    """The resolved config that ``command`` (``cc-train <overrides>``) runs, flattened as
+    ``cc-report`` reads a run's ``.hydra/config.yaml``."""
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+    from omegaconf import OmegaConf
+
+    from cc_torchrl import report
+    from cc_torchrl.configs import register_configs
+
+    register_configs()
+    GlobalHydra.instance().clear()
+    with initialize_config_module(config_module="cc_torchrl.conf", version_base="1.3"):
+        cfg = compose("config", overrides=command.split()[1:])
+    return report._flatten(OmegaConf.to_container(cfg, resolve=True))
+
+
+class ReportExample(SphinxDirective):
+    """``.. cc-report-example:: <env> <loss> [<loss> ...]``: what ``cc-report`` makes of the
+    benchmark's runs of those losses on ``env``.
+
+    The runs are those recorded in ``benchmarks/results/learning.json`` (cc_torchrl's, without a
+    variant), numbered as the jobs of one sweep. Their summaries and curves go through
+    :mod:`cc_torchrl.report`'s own functions, so the table and the plot are the ones ``cc-report``
+    writes for such a sweep. The plot is written into the build's image folder.
+    """
+
+    required_arguments = 2
+    final_argument_whitespace = True
+
+    def run(self) -> list[nodes.Node]:
+        import json
+
+        from cc_torchrl.report import Run, group_runs, markdown_report, plot_groups
+
+        env, *losses = self.arguments[0].split() + self.arguments[1].split()
+        self.env.note_dependency(str(LEARNING_JSON))
+        recorded = [r for r in json.loads(LEARNING_JSON.read_text())
+                    if r["impl"] == "cc_torchrl" and not r["tag"] and r["env"] == env and r["loss"] in losses]
+        recorded.sort(key=lambda r: (losses.index(r["loss"]), r["seed"]))
+        if not recorded:
+            raise self.error(f"cc-report-example: learning.json has no run of {losses} on {env}")
+        sweep = Path("multirun") / "<date>" / "<time>"
+        runs = [Run(sweep / str(i), composed_config(r["command"]),
+                    {k: r[k] for k in ("seed", "env", "loss", "frames", "fps", "eval_return_mean",
+                                       "best_eval_return")},
+                    tuple((int(f), float(v)) for f, v in r["curve"]))
+                for i, r in enumerate(recorded)]
+        keys, groups = group_runs(runs)
+        name = f"report_{env}_{'_'.join(losses)}.png"
+        images = Path(self.env.app.outdir) / "_images"
+        images.mkdir(parents=True, exist_ok=True)
+        # the figure directive copies the image from the source tree: write it under generated/
+        figure = Path(self.env.srcdir) / "generated" / name
+        figure.parent.mkdir(parents=True, exist_ok=True)
+        if not figure.is_file() or figure.stat().st_mtime < LEARNING_JSON.stat().st_mtime:
+            plot_groups(groups, figure)
+        report = markdown_report(keys, groups, plot=None)
+        lines = ["``report.md``:", "", *markdown_tables("\n".join(
+            line for line in report.splitlines() if not line.startswith("# "))),
+                 f".. figure:: /generated/{name}", "   :width: 100%", "", "   ``report.png``", ""]
+        container = nodes.Element()
+        nested_parse_with_titles(self.state, StringList(lines, source="<cc-report-example>"), container)
+        return container.children
+
+
 def setup(app: Sphinx) -> dict:
     app.add_directive("cc-benchmarks", Benchmarks)
     app.add_directive("cc-benchmark-results", BenchmarkResults)
+    app.add_directive("cc-learning-rows", LearningRows)
+    app.add_directive("cc-report-example", ReportExample)
+    app.add_role("cc-learning", learning_role)
     return {"parallel_read_safe": True, "parallel_write_safe": True}

@@ -9,6 +9,10 @@
 ``.. cc-nonfinite-error::``
     The message of :class:`~cc_torchrl.trainers.update.NonFiniteError`, made by the class itself.
 
+``.. cc-exit-statuses::``
+    The exit statuses of ``cc-train`` and ``cc-eval``, as a table, from
+    :data:`cc_torchrl.exits.EXIT_STATUSES`: the table the code returns and ``--help`` prints.
+
 A check without a ``cc-health-check`` section, or one that the example numbers below no longer
 trip, is reported as a warning.
 """
@@ -159,9 +163,22 @@ def _check_all(app: Sphinx, env) -> None:
                            type="cc_health", subtype="undocumented")
 
 
+class ExitStatuses(SphinxDirective):
+    def run(self) -> list[nodes.Node]:
+        from cc_torchrl.exits import EXIT_STATUSES
+
+        lines = [".. list-table::", "   :header-rows: 1", "   :widths: 1 5", "", "   * - status", "     - meaning"]
+        for status, meaning in EXIT_STATUSES.items():
+            lines += [f"   * - ``{status}``", f"     - {meaning[0].upper()}{meaning[1:]}."]
+        container = nodes.Element()
+        self.state.nested_parse(StringList(lines, source="<cc-exit-statuses>"), self.content_offset, container)
+        return container.children
+
+
 def setup(app: Sphinx) -> dict:
     app.add_directive("cc-health-check", HealthCheck)
     app.add_directive("cc-nonfinite-error", NonFiniteMessage)
+    app.add_directive("cc-exit-statuses", ExitStatuses)
     app.connect("env-merge-info", _merge)
     app.connect("env-check-consistency", _check_all)
     return {"parallel_read_safe": True, "parallel_write_safe": True}

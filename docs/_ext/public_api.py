@@ -35,8 +35,11 @@ logger = logging.getLogger(__name__)
 
 
 def package_modules(package: str) -> list[ModuleType]:
+    """The package and its modules, less the private ones (``cc_torchrl._lazy``)."""
     root = importlib.import_module(package)
-    return [root, *(importlib.import_module(m.name) for m in pkgutil.walk_packages(root.__path__, f"{package}."))]
+    names = (m.name for m in pkgutil.walk_packages(root.__path__, f"{package}."))
+    return [root, *(importlib.import_module(n) for n in names
+                     if not any(part.startswith("_") for part in n.split(".")))]
 
 
 def public_names(package: str) -> dict[str, object]:
@@ -88,8 +91,27 @@ def constant_comment(package: str, name: str, obj) -> list[str] | None:
     return None
 
 
+def _no_inline_type(lines: list[str]) -> None:
+    """Keep napoleon from reading an attribute's first line ``text: more`` as ``type: description``.
+
+    The package's ``#:`` comments and property docstrings are prose (the types are in the
+    signatures), so a colon in their first line is punctuation. Napoleon takes what is before
+    the first colon of an attribute's first line for its type; a blank first line has none.
+    """
+    if lines and ":" in lines[0].replace("::", ""):
+        lines.insert(0, "")
+
+
 def describe_constants(app: Sphinx, what: str, name: str, obj, options, lines: list[str]) -> None:
-    if what != "data" or not name.startswith(app.config.public_api_package + "."):
+    if what in ("data", "attribute", "property") and name.startswith(app.config.public_api_package + "."):
+        try:
+            _describe_constant(app, what, name, obj, lines)
+        finally:
+            _no_inline_type(lines)
+
+
+def _describe_constant(app: Sphinx, what: str, name: str, obj, lines: list[str]) -> None:
+    if what != "data":
         return
     type_doc = inspect.cleandoc(type(obj).__doc__ or "")
     if lines and "\n".join(lines).strip() != type_doc.strip():
@@ -167,6 +189,56 @@ def resolve_inherited(app: Sphinx, env, node, contnode):
     return None
 
 
+def type_checking_imports(module: ModuleType) -> dict[str, str]:
+    """``name -> dotted path`` of what ``module`` imports under ``if TYPE_CHECKING:`` only.
+
+    ``cc_torchrl.algorithms.spec`` imports ``torch.nn`` there (a spec file imports no torch), so
+    its annotations name ``nn.Parameter``, which no runtime global resolves.
+    """
+    import ast
+
+    try:
+        tree = ast.parse(inspect.getsource(module))
+    except (OSError, TypeError):
+        return {}
+    out: dict[str, str] = {}
+    for block in tree.body:
+        if isinstance(block, ast.If) and "TYPE_CHECKING" in ast.unparse(block.test):
+            for stmt in block.body:
+                if isinstance(stmt, ast.ImportFrom) and stmt.module:
+                    out.update({a.asname or a.name: f"{stmt.module}.{a.name}" for a in stmt.names})
+                elif isinstance(stmt, ast.Import):
+                    out.update({a.asname or a.name: a.name for a in stmt.names})
+    return out
+
+
+def resolve_type_checking(app: Sphinx, env, node, contnode):
+    """Resolve a name that the docstring's module imports under ``TYPE_CHECKING`` by its full path."""
+    target = node.get("reftarget", "")
+    module = node.get("py:module")
+    if node.get("refdomain") != "py" or not module or not module.startswith(app.config.public_api_package):
+        return None
+    try:
+        source = importlib.import_module(module)
+    except ImportError:
+        return None
+    cls_name = node.get("py:class")
+    context = _resolve(f"{module}.{cls_name}") if cls_name else None
+    if context is not None and getattr(context, "__module__", None):
+        source = importlib.import_module(context.__module__)
+    head, _, rest = target.lstrip("~.").partition(".")
+    full = type_checking_imports(source).get(head)
+    if full is None:
+        return None
+    name = f"{full}.{rest}" if rest else full
+    new = node.deepcopy()
+    new["reftarget"] = name
+    from sphinx.ext.intersphinx import missing_reference
+
+    found = env.get_domain("py").resolve_xref(env, node["refdoc"], app.builder, node["reftype"], name, new, contnode)
+    return found if found is not None else missing_reference(app, env, new, contnode)
+
+
 def init_signature(app: Sphinx, what: str, name: str, obj, options, signature, return_annotation):
     """``__init__``'s signature for a class whose signature autodoc read from a catch-all ``__new__``."""
     if what != "class" or signature != "(*args, **kwargs)" or not name.startswith(app.config.public_api_package):
@@ -189,6 +261,7 @@ def setup(app: Sphinx) -> dict:
     # after intersphinx (500) has tried the name as written
     app.connect("missing-reference", resolve_inherited, priority=600)
     app.connect("missing-reference", resolve_module_global, priority=610)
+    app.connect("missing-reference", resolve_type_checking, priority=620)
     app.add_config_value("public_api_package", "cc_torchrl", "env")
     # before napoleon (priority 500) reads the docstring
     app.connect("autodoc-process-docstring", describe_constants, priority=400)
