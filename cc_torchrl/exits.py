@@ -19,6 +19,7 @@ import textwrap
 __all__ = ["EXIT_DONE", "EXIT_USER_ERROR", "EXIT_NON_FINITE", "EXIT_ENV_CRASH", "EXIT_OUTPUT", "EXIT_SIGINT",
            "EXIT_FORCED", "EXIT_STATUSES", "exit_statuses_text"]
 
+#: an exit status by name; :data:`EXIT_STATUSES` says what each means
 EXIT_DONE, EXIT_USER_ERROR, EXIT_NON_FINITE, EXIT_ENV_CRASH, EXIT_OUTPUT, EXIT_SIGINT = 0, 2, 3, 4, 5, 130
 #: a second signal: 128 + the signal's number (143 for SIGTERM, 130 for SIGINT)
 EXIT_FORCED = "128 + signal"

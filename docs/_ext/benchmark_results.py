@@ -274,7 +274,7 @@ class LearningRows(SphinxDirective):
             frames = sorted({int(r["frames"]) for r in mujoco})
             tasks = " and ".join(r["env"] for r in mujoco)
             lines += [f"The MuJoCo figures are short runs: {frames[-1]:,} frames, {seeds_text} seeds, on two tasks "
-                      f"({tasks}). They show that the loss learns as published; they are not a full benchmark.", ""]
+                      f"({tasks}). They are a check on short runs, not a full benchmark.", ""]
         lines += [".. list-table::", "   :header-rows: 1", ""]
         lines.append(f"   * - {titles[shown[0]]}")
         lines += [f"     - {titles[c]}" for c in shown[1:]]

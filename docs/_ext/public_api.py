@@ -91,27 +91,32 @@ def constant_comment(package: str, name: str, obj) -> list[str] | None:
     return None
 
 
-def _no_inline_type(lines: list[str]) -> None:
-    """Keep napoleon from reading an attribute's first line ``text: more`` as ``type: description``.
+def prose_first_line(app: Sphinx, what: str, name: str, obj, options, lines: list[str]) -> None:
+    """Undo napoleon's reading of an attribute's first line ``text: more`` as ``type: description``.
 
-    The package's ``#:`` comments and property docstrings are prose (the types are in the
-    signatures), so a colon in their first line is punctuation. Napoleon takes what is before
-    the first colon of an attribute's first line for its type; a blank first line has none.
+    The package's ``#:`` comments and property docstrings are prose: the types are in the
+    signatures. So a colon in their first line is punctuation. Napoleon takes what is before the
+    first colon of an attribute's first line for its type, and moves it to a ``:type:`` field;
+    this puts it back.
     """
-    if lines and ":" in lines[0].replace("::", ""):
-        lines.insert(0, "")
+    if what not in ("data", "attribute", "property") or not name.startswith(app.config.public_api_package + "."):
+        return
+    for i in range(len(lines) - 1, -1, -1):
+        if lines[i].startswith(":type: "):
+            head = lines[i][len(":type: "):]
+            del lines[i]
+            if i and not lines[i - 1].strip():
+                del lines[i - 1]
+            first = next((j for j, line in enumerate(lines) if line.strip()), None)
+            if first is None:
+                lines.append(head)
+            else:
+                lines[first] = f"{head}: {lines[first]}"
+            return
 
 
 def describe_constants(app: Sphinx, what: str, name: str, obj, options, lines: list[str]) -> None:
-    if what in ("data", "attribute", "property") and name.startswith(app.config.public_api_package + "."):
-        try:
-            _describe_constant(app, what, name, obj, lines)
-        finally:
-            _no_inline_type(lines)
-
-
-def _describe_constant(app: Sphinx, what: str, name: str, obj, lines: list[str]) -> None:
-    if what != "data":
+    if what != "data" or not name.startswith(app.config.public_api_package + "."):
         return
     type_doc = inspect.cleandoc(type(obj).__doc__ or "")
     if lines and "\n".join(lines).strip() != type_doc.strip():
@@ -265,5 +270,7 @@ def setup(app: Sphinx) -> dict:
     app.add_config_value("public_api_package", "cc_torchrl", "env")
     # before napoleon (priority 500) reads the docstring
     app.connect("autodoc-process-docstring", describe_constants, priority=400)
+    # after napoleon (priority 500) has read it
+    app.connect("autodoc-process-docstring", prose_first_line, priority=600)
     app.connect("env-check-consistency", check_coverage)
     return {"parallel_read_safe": True, "parallel_write_safe": True}
