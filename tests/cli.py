@@ -185,16 +185,22 @@ def _process_kept(cwd, argv: list[str], env: dict[str, str]):
 def cc_train(*args: str, cwd, env: dict | None = None, check: bool = False,
              script: str | os.PathLike | None = None) -> subprocess.CompletedProcess:
     """``python -m cc_torchrl.train <args>`` in this process (see the module docstring), run from ``cwd``
-    with the environment variables of :func:`cli_env` and ``env`` on top; ``script``: ``python <script>
-    <args>`` instead (a file that starts cc-train under ``if __name__ == "__main__"``). Returns the
-    ``CompletedProcess`` a process would give; with ``check``, it must exit 0."""
+    with ``HYDRA_FULL_ERROR=0`` and ``OMP_NUM_THREADS=1``, as :func:`cli_env` has them, and ``env`` on top;
+    ``script``: ``python <script> <args>`` instead (a file that starts cc-train under
+    ``if __name__ == "__main__"``). Returns the ``CompletedProcess`` a process would give; with ``check``, it
+    must exit 0."""
     from cc_torchrl import train
 
     variables = {"OMP_NUM_THREADS": "1", "HYDRA_FULL_ERROR": "0", **(env or {})}
     argv = [str(script) if script is not None else train.__file__, *map(str, args)]
     code: int = 0
     with _process_kept(cwd, argv, variables):
-        out, err = _FdCapture(1, "stdout"), _FdCapture(2, "stderr")
+        out = _FdCapture(1, "stdout")
+        try:
+            err = _FdCapture(2, "stderr")
+        except BaseException:
+            out.done()
+            raise
         try:
             try:
                 if script is None:
