@@ -32,6 +32,36 @@ LOSS_FUNCTIONS = ("l2", "l1", "smooth_l1")
 REDUCTIONS = ("mean", "sum", "none")
 
 
+def cache_entry(loss: LossModule, name: str, build, keep=None):
+    """``build()``, kept under ``name`` in ``loss``'s TorchRL cache until TorchRL erases it.
+
+    The store is the one TorchRL's ``_cache_values`` keeps views in (the loss's ``_cache``),
+    so the only thing that drops an entry is TorchRL's ``LossModule._erase_cache``: on
+    ``.to()``, ``.double()`` and the like (TorchRL's ``_apply``), and, for the cc_torchrl
+    losses, on ``load_state_dict``, ``set_keys`` and ``set_vmap_randomness``. Unlike
+    ``_cache_values``, a kept entry is also read under ``torch.compile`` (the traced code finds
+    the objects built eagerly); a missing one is built there without being kept. ``keep``
+    (``value -> bool``) may refuse to keep a value (a lazy module's parameters, not yet
+    initialized).
+    """
+    cache = loss.__dict__.get("_cache")  # read as TorchRL's _cache_values reads it
+    if cache is not None:
+        value = cache.get(name)
+        if value is not None:
+            return value
+    value = build()
+    if not torch.compiler.is_compiling() and (keep is None or keep(value)):
+        if cache is None:
+            loss._cache = cache = {}
+        cache[name] = value
+    return value
+
+
+def _initialized(params) -> bool:
+    """Whether a parameter collection has no lazy entries left to initialize (TorchRL fills them on access)."""
+    return not getattr(params, "uninitialized_keys", None)
+
+
 def check_choice(name: str, value, choices: Sequence) -> None:
     """Raise a ``ValueError`` naming ``name`` unless ``value`` is one of ``choices``."""
     if value not in choices:
@@ -277,25 +307,57 @@ class ActorCriticLoss(LossModule):
 
     # -- the evaluation engine (cc_torchrl.objectives.engine), kept as TorchRL cache entries ----
 
-    def _cached(self, name: str, build):
-        """``build()``, kept under ``name`` in TorchRL's ``_cache`` (which ``_erase_cache`` drops).
+    #: ``role -> (engine, parameter collection)`` of :meth:`_prepared`.
+    _ROLES = {
+        "actor": ("actor_engine", "actor_network_params"),
+        "target_actor": ("actor_engine", "target_actor_params"),
+        "critic": ("critic_engine", "critic_params"),
+        "frozen_critic": ("critic_engine", "frozen_critic_params"),
+        "target_critic": ("critic_engine", "target_critic_params"),
+    }
 
-        ``.to()`` and the like erase it (TorchRL's ``_apply``), and so do :meth:`load_state_dict`,
-        ``set_keys`` and ``set_vmap_randomness``; under ``torch.compile`` a missing entry is
-        built without being kept.
+    def _prepared(self, role: str):
+        """What the engine of ``role`` (a key of ``_ROLES``) runs on, as a cache entry.
+
+        The raw tensors of the collection on the fast path (read once; optimizers and target
+        updaters move them in place), the collection itself on the module path.
         """
-        cache = self.__dict__.get("_cache")
-        if cache is not None and name in cache:
-            return cache[name]
-        value = build()
-        if not torch.compiler.is_compiling():
-            self.__dict__.setdefault("_cache", {})[name] = value
-        return value
+        engine, params = self._ROLES[role]
+        return cache_entry(
+            self, f"prepared_{role}", lambda: getattr(self, engine).prepare(getattr(self, params)), _initialized
+        )
+
+    @property
+    def network_paths(self) -> dict[str, str]:
+        """Which path each network runs on: ``"raw tensors"``, or ``"TensorDict modules: <reason>"``.
+
+        Keyed ``"actor"`` and the critic's name without ``_network`` (``"qvalue"``; DDPG's
+        ``"value"``). The raw-tensor path takes the shapes of :mod:`cc_torchrl.modules`' builders
+        and of TorchRL's examples (see :mod:`cc_torchrl.objectives.engine`); the reason names
+        what else a module holds. Also shown in ``repr(loss)``.
+
+        Examples:
+            >>> import torch
+            >>> from torchrl.data import Bounded
+            >>> from cc_torchrl.modules import make_deterministic_actor, make_qvalue
+            >>> from cc_torchrl.objectives import TD3Loss
+            >>> spec = Bounded(-torch.ones(1), torch.ones(1), (1,))
+            >>> critic = make_qvalue(2, 1, hidden_sizes=(4,))
+            >>> _ = critic.module.insert(1, torch.nn.LayerNorm(4))  # a LayerNorm after the first layer
+            >>> TD3Loss(make_deterministic_actor(2, spec, hidden_sizes=(4,)), critic, action_spec=spec).network_paths
+            {'actor': 'raw tensors', 'qvalue': "TensorDict modules: its MLP's layer 1 is a LayerNorm (...)"}
+        """
+        return {"actor": self.actor_engine.path, self.critic_name.removesuffix("_network"): self.critic_engine.path}
+
+    def __repr__(self) -> str:
+        # tensordict's repr (the children, in_keys, out_keys), then the paths on a last line
+        return f"{super().__repr__()[:-1]},\n    network_paths={self.network_paths})"
 
     @property
     def critic_engine(self) -> CriticEnsemble:
         """The critics, as :class:`~cc_torchrl.objectives.engine.CriticEnsemble` runs them."""
-        return self._cached(
+        return cache_entry(
+            self,
             "critic_engine",
             lambda: CriticEnsemble(
                 self.critic,
@@ -310,7 +372,8 @@ class ActorCriticLoss(LossModule):
     @property
     def actor_engine(self) -> DeterministicActor:
         """The actor, as :class:`~cc_torchrl.objectives.engine.DeterministicActor` runs it."""
-        return self._cached(
+        return cache_entry(
+            self,
             "actor_engine",
             lambda: DeterministicActor(
                 self.actor_network,
@@ -321,13 +384,8 @@ class ActorCriticLoss(LossModule):
             ),
         )
 
-    def _erase_cache(self) -> None:
-        """TorchRL's: drop every cache entry; also count it, for the updaters that hold the tensors."""
-        super()._erase_cache()
-        self.__dict__["_tensor_generation"] = self.__dict__.get("_tensor_generation", 0) + 1
-
     def _build_engine(self) -> None:
-        """Drop the engine (and every other cache entry) and build it anew for the current keys."""
+        """Drop the engine (and every other cache entry: TorchRL's ``_erase_cache``) and build it anew."""
         self._erase_cache()
         self.critic_engine  # noqa: B018 (built now, so that compiled code finds it)
         self.actor_engine  # noqa: B018
@@ -362,7 +420,7 @@ class ActorCriticLoss(LossModule):
         """
         # ``.data``, not ``.detach()``: a locked tensordict keeps its ``detach()`` result, which
         # would outlive a ``.double()`` or ``.to(device)`` of the loss
-        return self._cached("frozen_critic_params", lambda: self.critic_params.data)
+        return cache_entry(self, "frozen_critic_params", lambda: self.critic_params.data)
 
     @property
     def target_critic_params(self) -> TensorDictBase:
@@ -376,14 +434,10 @@ class ActorCriticLoss(LossModule):
 
     def _target_params(self, name: str) -> TensorDictBase:
         # TorchRL's ``target_<name>_params`` builds a fresh detached view on every access where
-        # the loss keeps no target copy; the view is kept, as a cache entry
-        cache = self.__dict__.get("_cache")
-        if cache is not None and f"target_{name}_params" in cache:
-            return cache[f"target_{name}_params"]
-        params = getattr(self, f"target_{name}_params")
-        if getattr(params, "uninitialized_keys", None):  # lazy modules: nothing to keep yet
-            return params
-        return self._cached(f"target_{name}_params", lambda: params)
+        # the loss keeps no target copy; the view is kept, as a cache entry (a lazy module's once
+        # TorchRL has initialized it)
+        key = f"target_{name}_params"
+        return cache_entry(self, key, lambda: getattr(self, key), _initialized)
 
     # -- keys --------------------------------------------------------------------------------
 

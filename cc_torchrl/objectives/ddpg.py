@@ -133,8 +133,8 @@ class DDPGLoss(ActorCriticLoss):
         Returns:
             ``(loss, metadata)``; metadata holds ``state_action_value_actor``.
         """
-        action = self.actor_engine.act(tensordict, self.actor_network_params)
-        q = self.critic_engine.q(tensordict, self.frozen_critic_params, action=action)[0]
+        action = self.actor_engine.act(tensordict, self._prepared("actor"))
+        q = self.critic_engine.q(tensordict, self._prepared("frozen_critic"), action=action)[0]
         loss = self._reduce(-q, tensordict)
         return loss, {"state_action_value_actor": q.detach().mean()}
 
@@ -150,10 +150,10 @@ class DDPGLoss(ActorCriticLoss):
         """
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
-            next_action = self.actor_engine.act(next_td, self.target_actor_params)
-            next_value = self.critic_engine.q(next_td, self.target_critic_params, action=next_action)[0]
+            next_action = self.actor_engine.act(next_td, self._prepared("target_actor"))
+            next_value = self.critic_engine.q(next_td, self._prepared("target_critic"), action=next_action)[0]
             target = self._bellman_target(tensordict, next_value)
-        pred = self.critic_engine.q(tensordict, self.critic_params, detach=True)
+        pred = self.critic_engine.q(tensordict, self._prepared("critic"), detach=True)
         loss, td_error, squared = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(

@@ -14,17 +14,18 @@ TorchRL :class:`~torchrl.modules.MLP`, see :func:`mlp_plan`, and the actor shape
 runs on raw tensors: one (batched) matmul per layer, with no tensordict, no ``vmap`` and no
 module swapping. Any other module runs through TorchRL's own machinery (``to_module`` and
 ``vmap`` over the stacked parameters), as TorchRL's losses run it. The two paths compute the
-same function; the tests hold every loss to both.
+same function; the tests hold every loss to both. Each object says which path it took, and
+for the module path why, in its ``path`` (a loss gathers them in ``network_paths``).
 
-A loss keeps these objects as TorchRL cache entries (``_cache``), so that ``.to()``,
-``load_state_dict``, ``set_keys`` and ``set_vmap_randomness`` drop and rebuild them, and with
-them the only other cache here: the raw tensors each object reads from a parameter
-collection, looked up once per collection.
+The objects keep no state of their own beyond the module's shape. ``prepare(params)`` gives
+what a path runs on -- the raw tensors read from a parameter collection (the fast path), or
+the collection itself (the module path) -- and every call takes either that prepared form or
+the collection. A loss keeps the objects and the prepared forms of its parameter collections
+as entries of its TorchRL cache (``_cache``), so that whatever erases that cache (``.to()``,
+``load_state_dict``, ``set_keys``, ``set_vmap_randomness``) drops them all.
 """
 
 from __future__ import annotations
-
-from collections.abc import Callable
 
 import torch
 from tensordict import TensorDictBase
@@ -53,21 +54,52 @@ Plan = tuple[tuple[str, nn.Module | None], ...]
 
 _PLAIN_ACTIVATIONS = (nn.ReLU, nn.Tanh, nn.ELU, nn.GELU, nn.SiLU, nn.LeakyReLU)
 
+#: :attr:`CriticEnsemble.path` and the actors' ``path`` on the fast path.
+RAW_TENSORS = "raw tensors"
+#: The start of their ``path`` on the module path (the reason follows).
+MODULES = "TensorDict modules"
+
 
 # -- recognising module shapes ------------------------------------------------------------
 
 
-def _mlp_layers(mlp) -> Plan | None:
+class _Unrecognised(Exception):
+    """Why a module is not one of the shapes the raw-tensor path runs (its message)."""
+
+
+def _expect(condition: bool, reason: str) -> None:
+    if not condition:
+        raise _Unrecognised(reason)
+
+
+def _recognise(match, *args):
+    """``(match(*args), None)``, or ``(None, reason)`` where the module is not of that shape."""
+    try:
+        return match(*args), None
+    except _Unrecognised as err:
+        return None, str(err)
+
+
+def _name(obj) -> str:
+    return type(obj).__name__
+
+
+def _mlp_layers(mlp) -> Plan:
     plan = []
+    accepted = ", ".join(t.__name__ for t in _PLAIN_ACTIVATIONS)
     for name, layer in mlp.named_children():
         if type(layer) is nn.Linear:
             plan.append([name, None])
-        elif type(layer) in _PLAIN_ACTIVATIONS and plan and plan[-1][1] is None:
-            plan[-1][1] = layer
-        else:
-            return None
-    if not plan or plan[-1][1] is not None:
-        return None
+            continue
+        _expect(
+            type(layer) in _PLAIN_ACTIVATIONS,
+            f"its MLP's layer {name} is a {_name(layer)} (the raw-tensor path runs Linear layers, "
+            f"each followed by at most one of {accepted})",
+        )
+        _expect(bool(plan) and plan[-1][1] is None, f"its MLP's layer {name} ({_name(layer)}) follows no Linear layer")
+        plan[-1][1] = layer
+    _expect(bool(plan), "its MLP has no layers")
+    _expect(plan[-1][1] is None, "its MLP ends with an activation")
     return tuple((name, act) for name, act in plan)
 
 
@@ -87,32 +119,55 @@ def mlp_plan(module, *, scalar: bool = True) -> Plan | None:
         >>> mlp_plan(ValueOperator(nn.Linear(5, 1), in_keys=["observation", "action"])) is None
         True
     """
+    return _recognise(_mlp_module, module, scalar)[0]
+
+
+def _mlp_module(module, scalar: bool) -> Plan:
     from torchrl.modules import MLP, ValueOperator
 
-    if type(module) not in (TensorDictModule, ValueOperator) or type(module.module) is not MLP:
-        return None
+    _expect(
+        type(module) in (TensorDictModule, ValueOperator),
+        f"it is a {_name(module)}, not a TensorDictModule or ValueOperator (exactly) around a torchrl MLP",
+    )
     mlp = module.module
-    if len(module.out_keys) != 1 or not isinstance(mlp.out_features, int) or (scalar and mlp.out_features != 1):
-        return None
+    _expect(type(mlp) is MLP, f"its module is a {_name(mlp)}, not a torchrl MLP (exactly)")
+    _expect(len(module.out_keys) == 1, f"it writes {len(module.out_keys)} entries, not one")
+    _expect(isinstance(mlp.out_features, int), "its MLP's out_features is not a single size")
+    _expect(not scalar or mlp.out_features == 1, f"its MLP has {mlp.out_features} outputs, not one")
     return _mlp_layers(mlp)
+
+
+def _deterministic_actor(actor, action_key: NestedKey):
+    """The shape of a deterministic actor the raw-tensor path runs: one of the two below."""
+    from tensordict.nn import TensorDictSequential
+    from torchrl.modules import Actor
+
+    if type(actor) is TensorDictSequential:
+        return _bounded_tanh_actor(actor, action_key)
+    _expect(
+        type(actor) in (TensorDictModule, Actor),
+        f"it is a {_name(actor)}, not make_deterministic_actor's TensorDictSequential(MLP module, TanhModule) "
+        "nor a TensorDictModule(nn.Sequential(MLP, nn.Tanh()))",
+    )
+    return _plain_tanh_actor(actor, action_key)
 
 
 def _bounded_tanh_actor(actor, action_key: NestedKey):
     """``TensorDictSequential(MLP module, TanhModule)``: :func:`cc_torchrl.modules.make_deterministic_actor`.
 
-    Returns ``(plan, layer prefix, bounds key prefix)``, or ``None``.
+    Returns ``(plan, layer prefix, bounds key prefix)``.
     """
-    from tensordict.nn import TensorDictSequential
     from torchrl.modules import TanhModule
 
-    if type(actor) is not TensorDictSequential or len(actor.module) != 2:
-        return None
+    _expect(len(actor.module) == 2, f"its TensorDictSequential holds {len(actor.module)} modules, not (MLP module, TanhModule)")
     body, head = actor.module
-    plan = mlp_plan(body, scalar=False)
-    if plan is None or type(head) is not TanhModule or head.clamp or not head.non_trivial:
-        return None
-    if list(head.in_keys) != list(body.out_keys) or list(head.out_keys) != [action_key]:
-        return None
+    plan = _mlp_module(body, False)
+    _expect(type(head) is TanhModule, f"its second module is a {_name(head)}, not a TanhModule")
+    _expect(not head.clamp and bool(head.non_trivial), "its TanhModule clamps, or has no bounds other than -1 and 1")
+    _expect(
+        list(head.in_keys) == list(body.out_keys) and list(head.out_keys) == [action_key],
+        "its TanhModule does not read the MLP's output, or does not write the action",
+    )
     key = action_key if isinstance(action_key, str) else "_".join(action_key)
     return plan, ("module", "0", "module"), key
 
@@ -120,22 +175,21 @@ def _bounded_tanh_actor(actor, action_key: NestedKey):
 def _plain_tanh_actor(actor, action_key: NestedKey):
     """``TensorDictModule(nn.Sequential(MLP, nn.Tanh()))`` (or TorchRL's ``Actor`` around it): ``tanh`` of an MLP.
 
-    The deterministic actor TorchRL's examples build. Returns ``(plan, layer prefix, None)``,
-    or ``None``.
+    The deterministic actor TorchRL's examples build. Returns ``(plan, layer prefix, None)``.
     """
-    from torchrl.modules import MLP, Actor
+    from torchrl.modules import MLP
 
-    if type(actor) not in (TensorDictModule, Actor) or list(actor.out_keys) != [action_key]:
-        return None
+    _expect(list(actor.out_keys) == [action_key], f"it writes {list(actor.out_keys)}, not the action alone")
     seq = actor.module
-    if type(seq) is not nn.Sequential or len(seq) != 2 or type(seq[0]) is not MLP or type(seq[1]) is not nn.Tanh:
-        return None
-    plan = _mlp_layers(seq[0])
-    return None if plan is None else (plan, ("module", "0"), None)
+    _expect(
+        type(seq) is nn.Sequential and len(seq) == 2 and type(seq[0]) is MLP and type(seq[1]) is nn.Tanh,
+        f"its module is a {_name(seq)}, not nn.Sequential(MLP, nn.Tanh()) (exactly)",
+    )
+    return _mlp_layers(seq[0]), ("module", "0"), None
 
 
 def _gaussian_actor(actor, action_key: NestedKey):
-    """``(plan, NormalParamExtractor, probabilistic module)`` for the SAC actor shape, or ``None``.
+    """``(plan, NormalParamExtractor, probabilistic module)`` for the SAC actor shape.
 
     That is a ``ProbabilisticActor`` over ``TensorDictModule(nn.Sequential(MLP,
     NormalParamExtractor))`` writing ``loc`` and ``scale``: the actor of
@@ -144,21 +198,23 @@ def _gaussian_actor(actor, action_key: NestedKey):
     from tensordict.nn import NormalParamExtractor
     from torchrl.modules import MLP, ProbabilisticActor
 
-    if type(actor) is not ProbabilisticActor or len(actor.module) != 2:
-        return None
+    shape = "ProbabilisticActor(TensorDictModule(nn.Sequential(MLP, NormalParamExtractor)))"
+    _expect(type(actor) is ProbabilisticActor, f"it is a {_name(actor)}, not a {shape}")
+    _expect(len(actor.module) == 2, f"its ProbabilisticActor holds {len(actor.module)} modules, not a {shape}")
     body, prob = actor.module
     seq = getattr(body, "module", None)
-    if type(body) is not TensorDictModule or type(seq) is not nn.Sequential or len(seq) != 2:
-        return None
+    _expect(
+        type(body) is TensorDictModule and type(seq) is nn.Sequential and len(seq) == 2,
+        f"its first module is a {_name(body)} around a {_name(seq)}, not a {shape}",
+    )
     mlp, extractor = seq
-    if type(mlp) is not MLP or type(extractor) is not NormalParamExtractor:
-        return None
+    _expect(type(mlp) is MLP, f"its network starts with a {_name(mlp)}, not a torchrl MLP (exactly)")
+    _expect(type(extractor) is NormalParamExtractor, f"its network ends with a {_name(extractor)}, not a NormalParamExtractor")
     plan = _mlp_layers(mlp)
     keys = ["loc", "scale"]
-    if plan is None or list(body.out_keys) != keys or list(prob.in_keys) != keys:
-        return None
-    if list(prob.out_keys) != [action_key] or getattr(prob, "num_samples", None) is not None:
-        return None
+    _expect(list(body.out_keys) == keys and list(prob.in_keys) == keys, "its distribution is not built from loc and scale")
+    _expect(list(prob.out_keys) == [action_key], f"it writes {list(prob.out_keys)}, not the action alone")
+    _expect(getattr(prob, "num_samples", None) is None, "it draws several samples per call")
     return plan, extractor, prob
 
 
@@ -221,36 +277,17 @@ def mlp_forward(x: Tensor, layers: Layers, *, stacked: bool) -> Tensor:
     return x
 
 
+def _path(fast: bool, reason: str | None) -> str:
+    if fast:
+        return RAW_TENSORS
+    return MODULES if reason is None else f"{MODULES}: {reason}"
+
+
 def cat_entries(tensordict: TensorDictBase, keys) -> Tensor:
     """The entries under ``keys`` concatenated on the last dimension (a single entry as it is)."""
     if len(keys) == 1:
         return tensordict.get(keys[0])
     return torch.cat([tensordict.get(key) for key in keys], -1)
-
-
-class _TensorCache:
-    """The raw tensors read from each parameter collection, looked up once per collection.
-
-    The tensors are the parameters themselves, which optimizers and target updaters move in
-    place, so a lookup stays valid as long as the collection does; an entry holds its
-    collection, so that its ``id`` is not reused. Under ``torch.compile`` nothing is kept
-    (the traced graph holds the tensors itself).
-    """
-
-    def __init__(self) -> None:
-        self._entries: dict[int, tuple[TensorDictBase, object]] = {}
-
-    def get(self, params: TensorDictBase, build: Callable[[TensorDictBase], object]):
-        if torch.compiler.is_compiling():
-            return build(params)
-        hit = self._entries.get(id(params))
-        if hit is not None and hit[0] is params:
-            return hit[1]
-        if len(self._entries) >= 32:  # collections made afresh on every call would otherwise pile up
-            self._entries.clear()
-        value = build(params)
-        self._entries[id(params)] = (params, value)
-        return value
 
 
 # -- the critics ----------------------------------------------------------------------------
@@ -280,18 +317,26 @@ class CriticEnsemble:
     ) -> None:
         self.module, self.action_key, self.value_key, self.stacked = module, action_key, value_key, stacked
         self.in_keys = list(module.in_keys)
-        self.plan = mlp_plan(module)
+        self.plan, self.reason = _recognise(_mlp_module, module, True)
         #: whether the critics run on raw tensors (a plain MLP critic)
         self.fast = self.plan is not None
         self.reads_action = action_key in self.in_keys
-        self._tensors = _TensorCache()
         if stacked:  # the generic path's calls (also kept on the fast path: building them costs nothing)
             self._shared = _vmap_func(module, (None, 0), randomness=randomness, pseudo_vmap=pseudo_vmap)
             self._paired = _vmap_func(module, (0, 0), randomness=randomness, pseudo_vmap=pseudo_vmap)
 
-    def layers(self, params: TensorDictBase) -> Layers:
-        """The raw ``(weight, bias, activation)`` of each layer, read from ``params`` (fast path only)."""
-        return self._tensors.get(params, lambda p: mlp_layers(p, self.plan, ("module",)))
+    @property
+    def path(self) -> str:
+        """``"raw tensors"``, or ``"TensorDict modules: <why the critic is not of a shape the raw path runs>"``."""
+        return _path(self.fast, self.reason)
+
+    def prepare(self, params: TensorDictBase) -> Layers | TensorDictBase:
+        """What the critics run on: the :meth:`layers` of ``params`` on the fast path, else ``params``."""
+        return mlp_layers(params, self.plan, ("module",)) if self.fast else params
+
+    def layers(self, params: TensorDictBase | Layers) -> Layers:
+        """The raw ``(weight, bias, activation)`` of each layer (fast path only); a prepared form as it is."""
+        return params if type(params) is tuple else mlp_layers(params, self.plan, ("module",))
 
     def q(
         self,
@@ -463,14 +508,22 @@ class DeterministicActor:
     ) -> None:
         self.module, self.action_key, self.stacked = module, action_key, stacked
         self.in_keys = list(module.in_keys)
-        self.plan = _bounded_tanh_actor(module, action_key) or _plain_tanh_actor(module, action_key)
+        self.plan, self.reason = _recognise(_deterministic_actor, module, action_key)
         #: whether the actor runs on raw tensors
         self.fast = self.plan is not None
-        self._tensors = _TensorCache()
         if stacked:
             self._shared = _vmap_func(module, (None, 0), randomness=randomness, pseudo_vmap=pseudo_vmap)
 
-    def _raw(self, params: TensorDictBase):
+    @property
+    def path(self) -> str:
+        """``"raw tensors"``, or ``"TensorDict modules: <why the actor is not of a shape the raw path runs>"``."""
+        return _path(self.fast, self.reason)
+
+    def prepare(self, params: TensorDictBase):
+        """What the actor runs on: its layers and bounds read from ``params`` on the fast path, else ``params``."""
+        return self._raw(params) if self.fast else params
+
+    def _raw(self, params: TensorDictBase) -> tuple:
         """The layers and, for a bounded actor, the centre and half-width of its bounds (stacked: ``[P, 1, A]``)."""
         plan, prefix, bounds_key = self.plan
         layers = mlp_layers(params, plan, prefix)
@@ -485,9 +538,12 @@ class DeterministicActor:
         return layers, (high + low) / 2, (high - low) / 2
 
     def act(self, tensordict: TensorDictBase, params: TensorDictBase) -> Tensor:
-        """The action on the actor's inputs of ``tensordict``; stacked: ``[P, *batch, A]``."""
+        """The action on the actor's inputs of ``tensordict``; stacked: ``[P, *batch, A]``.
+
+        ``params`` is the actor's parameter collection or its prepared form (:meth:`prepare`).
+        """
         if self.fast:
-            layers, mid, half = self._tensors.get(params, self._raw)
+            layers, mid, half = params if type(params) is tuple else self._raw(params)
             x = cat_entries(tensordict, self.in_keys)
             pre = mlp_forward(x.reshape(-1, x.shape[-1]), layers, stacked=self.stacked)
             # a bounded actor: low + (high - low) (tanh + 1) / 2
@@ -520,10 +576,9 @@ class StochasticActor:
     def __init__(self, module: TensorDictModule, *, action_key: NestedKey, device, dtype) -> None:
         self.module, self.action_key = module, action_key
         self.in_keys = list(module.in_keys)
-        self.plan = _gaussian_actor(module, action_key)
+        self.plan, self.reason = _recognise(_gaussian_actor, module, action_key)
         #: whether the actor's parameters of its distribution run on raw tensors
         self.fast = self.plan is not None
-        self._tensors = _TensorCache()
         self.tanh_normal, self.clamp_scale, self.mid, self.half = False, True, None, None
         if self.fast:
             from tensordict.nn.utils import biased_softplus
@@ -537,8 +592,20 @@ class StochasticActor:
             # softplus(x + b) + m >= m: the extractor's clamp at scale_lb <= m changes nothing
             self.clamp_scale = not (type(mapping) is biased_softplus and mapping.min_val >= extractor.scale_lb)
 
+    @property
+    def path(self) -> str:
+        """``"raw tensors"``, or ``"TensorDict modules: <why the actor is not of a shape the raw path runs>"``."""
+        return _path(self.fast, self.reason)
+
+    def prepare(self, params: TensorDictBase) -> Layers | TensorDictBase:
+        """What the actor runs on: the layers of its MLP read from ``params`` on the fast path, else ``params``."""
+        return mlp_layers(params, self.plan[0], ("module", "0", "module", "0")) if self.fast else params
+
     def sample(self, tensordict: TensorDictBase, params: TensorDictBase) -> tuple[Tensor, Tensor, Tensor | None]:
-        """A reparameterized action, its log-probability and the policy's scale (where it has one)."""
+        """A reparameterized action, its log-probability and the policy's scale (where it has one).
+
+        ``params`` is the actor's parameter collection or its prepared form (:meth:`prepare`).
+        """
         if not self.fast:
             td = tensordict.select(*self.in_keys, strict=False)
             with params.to_module(self.module, preserve_module_state=False):
@@ -547,7 +614,7 @@ class StochasticActor:
                 action, log_prob = rsample_and_log_prob(dist)
             return action, log_prob, getattr(dist, "scale", None)
         plan, extractor, prob = self.plan
-        layers = self._tensors.get(params, lambda p: mlp_layers(p, plan, ("module", "0", "module", "0")))
+        layers = params if type(params) is tuple else self.prepare(params)
         x = cat_entries(tensordict, self.in_keys)
         flat = x.dim() != 2
         out = mlp_forward(x.reshape(-1, x.shape[-1]) if flat else x, layers, stacked=False)

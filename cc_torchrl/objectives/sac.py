@@ -20,7 +20,7 @@ from torch import Tensor
 from torchrl.data.tensor_specs import Composite, TensorSpec
 
 from cc_torchrl.objectives import functional as F
-from cc_torchrl.objectives.common import ActorCriticLoss, reject_deprecated
+from cc_torchrl.objectives.common import ActorCriticLoss, cache_entry, reject_deprecated
 from cc_torchrl.objectives.engine import StochasticActor
 
 #: What ``forward`` does with the scalar entries (``alpha``, ``entropy``) under ``reduction="none"``.
@@ -310,7 +310,7 @@ class SACLoss(ActorCriticLoss):
             ref = next(iter(self.actor_network_params.values(True, True)))
             return StochasticActor(self.actor_network, action_key=self.tensor_keys.action, device=ref.device, dtype=ref.dtype)
 
-        return self._cached("actor_engine", build)
+        return cache_entry(self, "actor_engine", build)
 
     def _mask_done(self, tensordict: TensorDictBase, action, log_prob: Tensor):
         """``skip_done_states``: zero action and log-probability where ``("next", done)`` is set."""
@@ -332,8 +332,8 @@ class SACLoss(ActorCriticLoss):
             ``(loss, metadata)``; metadata holds ``log_prob`` (per sample, detached),
             ``entropy`` and ``log_std_mean``.
         """
-        action, log_prob, scale = self.actor_engine.sample(tensordict, self.actor_network_params)
-        q = self.critic_engine.q(tensordict, self.frozen_critic_params, action=action)
+        action, log_prob, scale = self.actor_engine.sample(tensordict, self._prepared("actor"))
+        q = self.critic_engine.q(tensordict, self._prepared("frozen_critic"), action=action)
         loss = self._reduce(self.alpha * log_prob - q.amin(0), tensordict)
         metadata = {"log_prob": log_prob.detach(), "entropy": -log_prob.detach().mean()}
         if scale is not None:
@@ -351,13 +351,13 @@ class SACLoss(ActorCriticLoss):
         """
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
-            next_action, next_log_prob, _ = self.actor_engine.sample(next_td, self.target_actor_params)
+            next_action, next_log_prob, _ = self.actor_engine.sample(next_td, self._prepared("target_actor"))
             if self.skip_done_states:
                 next_action, next_log_prob = self._mask_done(tensordict, next_action, next_log_prob)
-            next_q = self.critic_engine.q(next_td, self.target_critic_params, action=next_action)
+            next_q = self.critic_engine.q(next_td, self._prepared("target_critic"), action=next_action)
             next_value = F.sac_soft_value(next_q.amin(0), next_log_prob, self.alpha)
             target = self._bellman_target(tensordict, next_value)
-        pred = self.critic_engine.q(tensordict, self.critic_params, detach=True)
+        pred = self.critic_engine.q(tensordict, self._prepared("critic"), detach=True)
         loss, td_error, _ = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(td_error=td_error, target_value=target, next_state_value=next_value)

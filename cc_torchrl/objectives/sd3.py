@@ -209,10 +209,15 @@ class SD3Loss(ActorCriticLoss):
             raise ValueError(f"pair={pair!r} is not supported; expected None, 0 or 1.")
         return params[pair : pair + 1]
 
+    def _pair_params(self, role: str, pair: int | None):
+        """What the engine of ``role`` runs on for both pairs (the kept prepared form) or for pair ``pair``."""
+        if pair is None:
+            return self._prepared(role)
+        return self._pairs(getattr(self, self._ROLES[role][1]), pair)
+
     def actions(self, tensordict: TensorDictBase, *, target: bool = False, pair: int | None = None) -> Tensor:
         """Both actors' actions, ``[P, *batch, A]`` (``P = 2``, or 1 with ``pair``)."""
-        params = self.target_actor_params if target else self.actor_network_params
-        return self.actor_engine.act(tensordict, self._pairs(params, pair))
+        return self.actor_engine.act(tensordict, self._pair_params("target_actor" if target else "actor", pair))
 
     def actor_loss(self, tensordict: TensorDictBase, pair: int | None = None) -> tuple[Tensor, dict[str, Tensor]]:
         """``-sum_i Q_i(s, pi_i(s))``: each actor against its own critic, the critics fixed.
@@ -225,7 +230,7 @@ class SD3Loss(ActorCriticLoss):
             ``(loss, metadata)``; metadata holds ``state_action_value_actor``.
         """
         action = self.actions(tensordict, pair=pair)
-        critic = self._pairs(self.frozen_critic_params, pair)
+        critic = self._pair_params("frozen_critic", pair)
         q = self.critic_engine.q(tensordict, critic, paired=True, action=action, leading=1)
         loss = self._reduce(-q.sum(0), tensordict)
         return loss, {"state_action_value_actor": q.detach().mean()}
@@ -251,13 +256,13 @@ class SD3Loss(ActorCriticLoss):
                 mu, self.num_samples, self.policy_noise, self.noise_clip, self.action_low, self.action_high
             )  # [P, *B, K, A]
             # one call: both target critics score every pair's K candidates -> [2, P, *B, K]
-            scores = self.critic_engine.q(next_td, self.target_critic_params, action=candidates, leading=1)
+            scores = self.critic_engine.q(next_td, self._prepared("target_critic"), action=candidates, leading=1)
             q = scores.amin(0)
             log_density = F.gaussian_log_density(noise, self.policy_noise) if self.importance_sampling else None
             weights = F.softmax_weights(q, self.beta, log_density)
             next_value = (weights * q).sum(-1)  # [P, *B]
             target = self._bellman_target(tensordict, next_value)
-        pred = self.critic_engine.q(tensordict, self._pairs(self.critic_params, pair), detach=True)  # critic i on (s, a): [P, *B]
+        pred = self.critic_engine.q(tensordict, self._pair_params("critic", pair), detach=True)  # critic i on (s, a): [P, *B]
         loss, td_error, squared = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(
@@ -283,6 +288,18 @@ class SD3Loss(ActorCriticLoss):
         loss_actor, actor_meta = self.actor_loss(tensordict)
         entries = {"loss_actor": loss_actor, "loss_qvalue": loss_qvalue, **value_meta, **actor_meta}
         return TensorDict({key: entries[key] for key in self.FORWARD_KEYS}, [])
+
+    def _q_rule_action(self, tensordict: TensorDictBase, actor_params: TensorDictBase, critic_params: TensorDictBase) -> Tensor:
+        """:class:`SD3Policy`'s action: ``pi_1(s)`` where ``Q_1(s, pi_1(s)) >= Q_2(s, pi_2(s))``, else ``pi_2(s)``.
+
+        The loss's own parameters run in their kept prepared forms; others (a policy's that no
+        longer shares them) are read at each call.
+        """
+        actor = self._prepared("actor") if actor_params is self.actor_network_params else actor_params
+        critic = self._prepared("frozen_critic") if critic_params is self.critic_params else critic_params.data
+        actions = self.actor_engine.act(tensordict, actor)  # [2, *B, A]
+        q = self.critic_engine.q(tensordict, critic, paired=True, action=actions, leading=1)  # [2, *B]
+        return torch.where((q[0] >= q[1]).unsqueeze(-1), actions[0], actions[1])
 
 
 class SD3Policy(TensorDictModuleBase):
@@ -310,12 +327,18 @@ class SD3Policy(TensorDictModuleBase):
 
     def __init__(self, loss: SD3Loss) -> None:
         super().__init__()
-        self.__dict__["loss"] = loss  # the functions, not a second owner of the loss
+        # the loss's function, not the loss as a submodule (a second owner of its parameters)
+        self._act = loss._q_rule_action
         # registered (and shared with the loss), so that collectors see and sync the weights
         self.actor_params = loss.actor_network_params
         self.critic_params = loss.critic_params
         self.in_keys = list(loss.actor_network.in_keys)
         self.out_keys = [loss.tensor_keys.action]
+
+    @property
+    def loss(self) -> SD3Loss:
+        """The loss whose actors and critics the policy uses."""
+        return self._act.__self__
 
     @property
     def action_key(self) -> NestedKey:
@@ -325,12 +348,7 @@ class SD3Policy(TensorDictModuleBase):
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         """Write the chosen action into ``tensordict``."""
-        loss = self.loss
-        actions = loss.actor_engine.act(tensordict, self.actor_params)  # [2, *B, A]
-        critic = loss.frozen_critic_params if self.critic_params is loss.critic_params else self.critic_params.data
-        q = loss.critic_engine.q(tensordict, critic, paired=True, action=actions, leading=1)  # [2, *B]
-        take_first = (q[0] >= q[1]).unsqueeze(-1)
-        tensordict.set(self.action_key, torch.where(take_first, actions[0], actions[1]))
+        tensordict.set(self.action_key, self._act(tensordict, self.actor_params, self.critic_params))
         return tensordict
 
 

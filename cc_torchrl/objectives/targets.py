@@ -6,6 +6,8 @@ import torch
 from torch import Tensor
 from torchrl.objectives import SoftUpdate
 
+from cc_torchrl.objectives.common import cache_entry
+
 __all__ = ["ForeachSoftUpdate"]
 
 
@@ -16,6 +18,8 @@ class ForeachSoftUpdate(SoftUpdate):
     them tensordict by tensordict, rebuilding detached views at every step. This one keeps
     the same discovery, arguments and state, but gathers the tensors once into two flat lists
     and moves all of them in a single fused call: ``target <- target + tau (source - target)``.
+    The lists are kept in the loss's TorchRL cache, so they are gathered anew whenever the
+    loss erases it.
 
     Create it after the loss has been moved to its device (as with TorchRL's updaters).
 
@@ -31,22 +35,26 @@ class ForeachSoftUpdate(SoftUpdate):
         >>> updater.step()
     """
 
+    def init_(self) -> None:  # noqa: D102 (TargetNetUpdater's)
+        super().init_()
+        # the targets TorchRL's init_ kept (those distinct from their sources), by key
+        self._selected = tuple(key if isinstance(key, tuple) else (key,) for key in self._targets.keys(True, True))
+        self._cache_name = "foreach_soft_update " + repr(self._selected)
+
     def _tensor_lists(self) -> tuple[list[Tensor], list[Tensor]]:
-        # the loss counts the times its tensors may have been replaced (``.to()``,
-        # ``load_state_dict(assign=True)``: every erase of its caches); the lists follow
-        generation = self.loss_module.__dict__.get("_tensor_generation")
-        held = self.__dict__.get("_tensor_lists_cache")
-        if held is not None and held[0] == generation:
-            return held[1]
-        self.__dict__.pop("_sources_val", None)  # TorchRL's own views of the tensors, as stale
-        self.__dict__.pop("_targets_val", None)
-        sources, targets = [], []
-        for key, source in self._sources.items():
-            target = self._targets.get(f"target_{key}")
-            for leaf, value in source.items(True, True):
-                sources.append(value)
-                targets.append(target.get(leaf))
-        self.__dict__["_tensor_lists_cache"] = (generation, (sources, targets))
+        """The source and target tensors, gathered once, as an entry of the loss's TorchRL cache.
+
+        Whatever erases that cache (``.to()``; for the cc_torchrl losses also
+        ``load_state_dict``, which ``assign=True`` makes replace the tensors) makes the next
+        step gather them anew from the loss.
+        """
+        return cache_entry(self.loss_module, self._cache_name, self._gather)
+
+    def _gather(self) -> tuple[list[Tensor], list[Tensor]]:
+        loss, sources, targets = self.loss_module, [], []
+        for name, *leaf in self._selected:
+            targets.append(getattr(loss, name).get(tuple(leaf)))
+            sources.append(getattr(loss, name.removeprefix("target_")).get(tuple(leaf)))
         return sources, targets
 
     @torch.no_grad()

@@ -157,8 +157,8 @@ class TD3Loss(ActorCriticLoss):
         Returns:
             ``(loss, metadata)``; metadata holds ``state_action_value_actor``.
         """
-        action = self.actor_engine.act(tensordict, self.actor_network_params)
-        q = self.critic_engine.member(tensordict, self.frozen_critic_params, 0, action=action)
+        action = self.actor_engine.act(tensordict, self._prepared("actor"))
+        q = self.critic_engine.member(tensordict, self._prepared("frozen_critic"), 0, action=action)
         loss = self._reduce(-q, tensordict)
         return loss, {"state_action_value_actor": q.detach().mean()}
 
@@ -174,13 +174,13 @@ class TD3Loss(ActorCriticLoss):
         """
         with torch.no_grad():
             next_td = self._next_inputs(tensordict)
-            mu = self.actor_engine.act(next_td, self.target_actor_params)
+            mu = self.actor_engine.act(next_td, self._prepared("target_actor"))
             noise = torch.randn_like(mu) * self.policy_noise
             next_action = F.smoothed_target_action(mu, noise, self.noise_clip, self.action_low, self.action_high)
-            next_q = self.critic_engine.q(next_td, self.target_critic_params, action=next_action)
+            next_q = self.critic_engine.q(next_td, self._prepared("target_critic"), action=next_action)
             next_value = next_q.amin(0)
             target = self._bellman_target(tensordict, next_value)
-        pred = self.critic_engine.q(tensordict, self.critic_params, detach=True)
+        pred = self.critic_engine.q(tensordict, self._prepared("critic"), detach=True)
         loss, td_error, squared = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(td_error=squared, pred_value=pred.detach(), target_value=target, next_state_value=next_value)

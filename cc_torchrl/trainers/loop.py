@@ -583,6 +583,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
         shutil.rmtree(run_dir / "replay_memmap", ignore_errors=True)
     spec = spec_named(cfg.loss.name)
     loss = build_loss(cfg.loss, cfg.network, env, env_name=cfg.env.name).to(device)
+    log.info("%s network paths: %s", type(loss).__name__, loss.network_paths)
     policy = build_policy(loss, cfg.loss, env, spec=spec)
     if reads_episode_starts(policy):  # the policy resets on the environment's episode-start flag (OU noise)
         env.append_transform(InitTracker())
