@@ -16,6 +16,11 @@ from tests.cli import cc_train, cc_train_process, run_process
 from tests.conftest import tiny
 
 
+#: a sweep's tiny jobs: 50 random frames, so that the 100-frame runs also learn (validation refuses runs that cannot)
+SWEEP = [o for o in tiny(["collector.total_frames=100", "collector.init_random_frames=50", "eval.episodes=0",
+                          "checkpoint.every=0"]) if not o.startswith("loss=")]
+
+
 def test_cli_run_writes_its_results(tmp_path):
     run_dir = tmp_path / "run"
     cc_train(*tiny(["collector.total_frames=150"]), f"hydra.run.dir={run_dir}", cwd=tmp_path, check=True)
@@ -26,14 +31,23 @@ def test_cli_run_writes_its_results(tmp_path):
 
 
 def test_joblib_multirun(tmp_path):
+    """Hydra's joblib launcher runs the jobs in two worker processes; a failing job (seed=-1 is not a seed) does not
+    stop the sweep, and is reported at its end with the others that failed."""
     sweep = tmp_path / "sweep"
-    # 50 random frames, so that the 100-frame runs also learn (validation refuses runs that cannot)
-    overrides = [o for o in tiny(["collector.total_frames=100", "collector.init_random_frames=50", "eval.episodes=0",
-                                  "checkpoint.every=0"]) if not o.startswith("loss=")]
-    cc_train_process("-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "loss=td3,sac", "seed=0,1",
-                     *overrides, f"hydra.sweep.dir={sweep}", cwd=tmp_path, check=True)
+    result = cc_train_process("-m", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", "loss=td3,sac", "seed=0,-1,1",
+                              *SWEEP, f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    assert result.returncode == 2, result.stderr[-3000:]
     summaries = [json.loads(p.read_text()) for p in sorted(sweep.glob("*/summary.json"))]
     assert sorted((s["loss"], s["seed"]) for s in summaries) == [("sac", 0), ("sac", 1), ("td3", 0), ("td3", 1)]
+    assert json.loads((sweep / "2" / "summary.json").read_text())["frames"] == 100, "the job after the failed one ran"
+    assert not (sweep / "1" / "summary.json").exists() and not (sweep / "4" / "summary.json").exists()
+    lines = [line for line in result.stderr.splitlines() if line.startswith("cc-train: ")]
+    seed = "seed=-1 is not supported; expected an integer in [0, 2147483647]."
+    assert lines[-3:] == [
+        f"cc-train: job 1 (loss=td3 seed=-1) failed with exit 2 in {sweep / '1'}: {seed}",
+        f"cc-train: job 4 (loss=sac seed=-1) failed with exit 2 in {sweep / '4'}: {seed}",
+        "cc-train: error: 2 of 6 sweep jobs failed (job 1, 4); exit 2, the first failed job's.",
+    ]
 
 
 @pytest.mark.parametrize("override", ["optim.lrr=1", "loss=sd4"])
@@ -137,17 +151,11 @@ def test_schemas_are_not_options(tmp_path):
     assert {"env", "loss", "experiment"} <= set(groups) and not [g for g in groups if g.startswith(("schema", "hydra"))]
 
 
-SWEEP = [o for o in tiny(["collector.total_frames=100", "collector.init_random_frames=50", "eval.episodes=0",
-                          "checkpoint.every=0"]) if not o.startswith("loss=")]
-
-
-@pytest.mark.parametrize("launcher", ["basic", "joblib"])
-def test_a_failing_job_does_not_stop_the_sweep(tmp_path, launcher):
-    """The basic launcher runs the jobs in this process; joblib's, in worker processes."""
+def test_a_failing_job_does_not_stop_the_sweep(tmp_path):
+    """The basic launcher, which runs the jobs in this process (joblib's: :func:`test_joblib_multirun`)."""
     sweep = tmp_path / "sweep"
-    run = cc_train if launcher == "basic" else cc_train_process
-    result = run("-m", f"hydra/launcher={launcher}", "loss=td3", "optim.lr=-1,1e-3", *SWEEP,
-                 f"hydra.sweep.dir={sweep}", cwd=tmp_path)
+    result = cc_train("-m", "hydra/launcher=basic", "loss=td3", "optim.lr=-1,1e-3", *SWEEP, f"hydra.sweep.dir={sweep}",
+                      cwd=tmp_path)
     assert result.returncode == 2, result.stderr[-3000:]
     assert json.loads((sweep / "1" / "summary.json").read_text())["frames"] == 100, "the job after the failed one ran"
     assert not (sweep / "0" / "summary.json").exists()
