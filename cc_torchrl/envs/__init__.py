@@ -176,7 +176,9 @@ def _one_copy(name: str, render_mode: str | None = None) -> gym.Env:
     """One copy of the task, built where it runs (an ``AsyncVectorEnv`` or ``ParallelEnv`` worker):
     as ``GymEnv`` builds its own, without gymnasium's checker and with MuJoCo's messages quieted,
     its float64 observations (MuJoCo's) cast to float32 by gymnasium's ``TransformObservation``."""
-    env = gym.make(env_spec(name), disable_env_checker=True, render_mode=render_mode)
+    # render_mode only when asked for: gymnasium passes it to the environment, which need not take it
+    rendering = {} if render_mode is None else {"render_mode": render_mode}
+    env = gym.make(env_spec(name), disable_env_checker=True, **rendering)
     space = env.observation_space
     if isinstance(space, gym.spaces.Box) and space.dtype == np.float64:
         # the cast TorchRL's DoubleToFloat makes, done on the numpy array before TorchRL sees it
