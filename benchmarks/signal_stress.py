@@ -3,7 +3,7 @@
 For each collector setting, ``cc-train`` starts a tiny TD3 run on Pendulum-v1 (in a session of
 its own) and receives SIGTERM at a moment drawn uniformly from ``[0, --horizon]`` seconds after
 its start: during the imports, the set-up, the workers' start, collection, updates, evaluations,
-checkpoints or (when the run is already done) its shutdown. Each trial records the exit status,
+checkpoints, its final evaluation or its shutdown. Each trial records the exit status,
 the seconds from the signal to the exit, the stop line, the checkpoints, and the processes of the
 run's session left behind; then ``resume=true`` must finish the run at exactly
 ``collector.total_frames``. Run from the repository root (minutes per collector)::
@@ -101,6 +101,8 @@ def trial(setting: str, delay: float, run_dir: Path, frames: int, limit: float, 
            "left_processes": len(left), "in_time": (not hung) and (done_before or seconds <= limit),
            "error": next((line for line in err.splitlines() if "error" in line.lower()), None)}
     summary = run_dir / "summary.json"
+    # the signal came after the last batch: the run finished (its final evaluation, checkpoint and summary)
+    row["completed"] = done_before or (summary.is_file() and stop is None)
     if resume and not done_before and not hung:
         result = subprocess.run(cc_train(*args, "resume=true"), env=env, capture_output=True, text=True, timeout=600)
         row["resume_exit"] = result.returncode
@@ -110,7 +112,7 @@ def trial(setting: str, delay: float, run_dir: Path, frames: int, limit: float, 
     elif done_before:
         row["resumed_frames"] = json.loads(summary.read_text())["frames"] if summary.is_file() else None
     row["ok"] = bool(row["in_time"] and row["exit"] == 0 and not row["left_processes"]
-                     and (done_before or stop is not None)
+                     and (row["completed"] or stop is not None)
                      and (not resume or row.get("resumed_frames") == frames))
     return row
 
@@ -119,16 +121,21 @@ def markdown(rows: list[dict], args) -> str:
     lines = [f"# SIGTERM at random moments, per collector\n\n`{_report.command('benchmarks.signal_stress')}`\n",
              f"{args.moments} moments per setting, uniform in [0, {args.horizon}] s after the start; a stop is in "
              f"time within {args.limit:g} s of the signal; the resume must end at {args.frames} frames.\n",
-             "| setting | trials | stopped in time | exit 0 | seconds to exit (median / max) | hung | leftover "
-             "processes | exact resumes | all checks |", "|---|---|---|---|---|---|---|---|---|"]
+             "A run the signal reached after its last batch finishes instead (its final evaluation, checkpoint "
+             "and summary), as it should; it is counted apart.\n",
+             "| setting | trials | stopped by the signal | finished instead | in time | exit 0 | seconds to exit "
+             "(median / max) | hung | leftover processes | exact resumes | all checks |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for setting in dict.fromkeys(r["setting"] for r in rows):
         group = [r for r in rows if r["setting"] == setting]
-        stopped = [r for r in group if not r["finished_before_signal"]]
+        stopped = [r for r in group if not r.get("completed")]
         secs = sorted(r["exit_s"] for r in stopped) or [float("nan")]
         resumed = [r for r in group if "resumed_frames" in r]
         exact = sum(r.get("resumed_frames") == args.frames for r in resumed)
         lines.append(
-            f"| {setting} | {len(group)} | {sum(r['in_time'] for r in group)} | {sum(r['exit'] == 0 for r in group)} "
+            f"| {setting} | {len(group)} | {sum(r['stopped_at'] is not None for r in group)} "
+            f"| {sum(bool(r.get('completed')) for r in group)} "
+            f"| {sum(r['in_time'] for r in group)} | {sum(r['exit'] == 0 for r in group)} "
             f"| {secs[len(secs) // 2]:.1f} / {secs[-1]:.1f} | {sum(r['hung'] for r in group)} "
             f"| {sum(r['left_processes'] for r in group)} | {exact} of {len(resumed)} | {sum(r['ok'] for r in group)} "
             f"of {len(group)} |")

@@ -346,4 +346,5 @@ def test_signal_stress_signals_a_run_and_tabulates_what_it_did(tmp_path, capsys)
     assert row["exit"] == -15 and row["left_processes"] == 0, row  # killed by SIGTERM's default action
     assert status == 1 and not row["ok"], "a run killed before it could stop is not a clean stop"
     (line,) = [r for r in table_rows((tmp_path / "stress.md").read_text()) if r[0] == "sync"]
-    assert line[1:3] == ["1", "1"] and line[-1] == "0 of 1", line
+    trials, stopped, finished, in_time, exit_0 = line[1:6]
+    assert (trials, stopped, finished, in_time, exit_0) == ("1", "0", "0", "1", "0") and line[-1] == "0 of 1", line
