@@ -15,7 +15,6 @@ and their handlers, signal handlers, warning filters, Hydra's global state and t
 from __future__ import annotations
 
 import contextlib
-import io
 import logging
 import os
 import random
