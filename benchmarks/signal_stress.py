@@ -38,10 +38,11 @@ SETTINGS = {
     "multi_sync": ["collector=multi_sync"],
     "async": ["collector=async"],
     "ray": ["collector=ray"],
-    "sync-4": ["collector=sync", "collector.num_envs=4"],
-    "multi_sync-4": ["collector=multi_sync", "collector.num_envs=4"],
-    "async-4": ["collector=async", "collector.num_envs=4"],
-    "ray-4": ["collector=ray", "collector.num_envs=4"],
+    # four copies of the task per worker: a batch splits over every copy of every worker
+    "sync-4": ["collector=sync", "collector.num_envs=4", "collector.frames_per_batch=200"],
+    "multi_sync-4": ["collector=multi_sync", "collector.num_envs=4", "collector.frames_per_batch=200"],
+    "async-4": ["collector=async", "collector.num_envs=4", "collector.frames_per_batch=200"],
+    "ray-4": ["collector=ray", "collector.num_envs=4", "collector.frames_per_batch=200"],
 }
 
 #: a tiny run whose evaluations and checkpoints fall inside the horizon
@@ -160,9 +161,9 @@ def main(argv=None) -> int:
     parser.add_argument("--json", default=None)
     parser.add_argument("--markdown", default=None, help="also write the table here")
     args = _report.parse_args(parser, argv)
-    if args.moments < 1 or args.horizon <= 0 or args.frames < 100 or args.frames % 100:
+    if args.moments < 1 or args.horizon <= 0 or args.frames < 200 or args.frames % 200:
         parser.error(f"--moments={args.moments}, --horizon={args.horizon}, --frames={args.frames}: expected at least "
-                     "one moment, a positive horizon and a multiple of 100 frames")
+                     "one moment, a positive horizon and a multiple of 200 frames (a batch of every setting)")
     draw = random.Random(args.seed)
     rows = []
     with tempfile.TemporaryDirectory(prefix="signal_stress_") as tmp:

@@ -339,7 +339,7 @@ def test_signal_stress_signals_a_run_and_tabulates_what_it_did(tmp_path, capsys)
     from benchmarks import signal_stress
 
     out = tmp_path / "stress.json"
-    status = signal_stress.main(["--collectors", "sync", "--moments", "1", "--horizon", "0.001", "--frames", "300",
+    status = signal_stress.main(["--collectors", "sync", "--moments", "1", "--horizon", "0.001", "--frames", "400",
                                  "--no-resume", "--json", str(out), "--markdown", str(tmp_path / "stress.md")])
     (row,) = json.loads(out.read_text())
     assert row["setting"] == "sync" and not row["finished_before_signal"] and not row["hung"]

@@ -153,7 +153,6 @@ class Run:
             if self.stop.signum is not None:  # a signal during start-up: stop before any worker starts
                 self.stop_on_signal()
             self.collector = self._make_collector()
-            self.stop.claim()  # collector=ray: Ray sets its own SIGTERM handler as it starts
             self.watch = WorkerWatch(getattr(self.collector, "procs", ()) if self.multi else ())
             self.state.start_segment()  # this segment's wall time, and its steps' seconds, count from here
             clock = self.state.clock
@@ -449,8 +448,12 @@ class Run:
                     collector = make_collector(cfg.collector.name, WorkerEnvGuard(make_copies, self.worker_errors),
                                                self.policy, num_workers=cfg.collector.num_workers, **kwargs)
             elif self.ray:  # Ray actors, here or on a cluster (the run directory may be far)
-                collector = make_collector("ray", make_copies, self.policy, num_workers=cfg.collector.num_workers,
-                                           ray_address=cfg.collector.get("ray_address"), **kwargs)
+                # Ray installs SIGTERM handlers of its own as it starts (one exits, one aborts): the signals wait,
+                # blocked, until this run's handlers are back
+                with workers_ignore_stop_signals():
+                    collector = make_collector("ray", make_copies, self.policy, num_workers=cfg.collector.num_workers,
+                                               ray_address=cfg.collector.get("ray_address"), **kwargs)
+                    self.stop.claim()
                 # the actors' ids, to name the one that dies (the collector forgets them when one does)
                 self.ray_actors = [actor._ray_actor_id.hex() for actor in collector.remote_collectors]
             else:
