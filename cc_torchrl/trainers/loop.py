@@ -62,7 +62,7 @@ from cc_torchrl.trainers.outputs import (check_logger, check_video_logger, make_
 from cc_torchrl.trainers.progress import Progress
 from cc_torchrl.trainers.resume import check_frames_left, check_resume, resume_point
 from cc_torchrl.trainers.run_state import RunState
-from cc_torchrl.trainers.signals import StopSignals, TrainingInterrupted, workers_ignore_stop_signals
+from cc_torchrl.trainers.signals import StopSignals, TrainingInterrupted, hold_stop_signals
 from cc_torchrl.trainers.update import NonFiniteError, UpdateStep
 
 __all__ = ["ConfigError", "TrainingInterrupted", "Run", "train", "resolve_device", "total_frames_of",
@@ -176,8 +176,6 @@ class Run:
                         self.evaluate_when_due()
                         self.checkpoint_when_due()
                         progress.update(self.state.frames, batch.numel(), self._last_return())
-                        if self.stop.signum is not None:
-                            break
                     if self.stop.signum is not None:  # the checkpoint first, then the workers' shutdown
                         self.stop_on_signal()
                 except WorkerWatch.WorkerDied as died:
@@ -335,11 +333,7 @@ class Run:
             with writing("the checkpoints", self.last_ckpt):
                 remove_best(self.run_dir)
             return -math.inf
-        path = best_checkpoint(self.run_dir)
-        try:
-            value = read_manifest(path).get("eval_return") if path is not None else None
-        except CheckpointDamaged:
-            value = None
+        value = (self._best_summary() or {}).get("eval_return")
         return float(value) if isinstance(value, (int, float)) else -math.inf
 
     def _best_summary(self) -> dict | None:
@@ -444,13 +438,13 @@ class Run:
         try:
             if self.multi:
                 shutil.rmtree(self.worker_errors, ignore_errors=True)
-                with workers_ignore_stop_signals():
+                with hold_stop_signals():
                     collector = make_collector(cfg.collector.name, WorkerEnvGuard(make_copies, self.worker_errors),
                                                self.policy, num_workers=cfg.collector.num_workers, **kwargs)
             elif self.ray:  # Ray actors, here or on a cluster (the run directory may be far)
                 # Ray installs SIGTERM handlers of its own as it starts (one exits, one aborts): the signals wait,
                 # blocked, until this run's handlers are back
-                with workers_ignore_stop_signals():
+                with hold_stop_signals():
                     collector = make_collector("ray", make_copies, self.policy, num_workers=cfg.collector.num_workers,
                                                ray_address=cfg.collector.get("ray_address"), **kwargs)
                     self.stop.claim()

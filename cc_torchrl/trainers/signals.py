@@ -17,7 +17,7 @@ import signal
 import sys
 import threading
 
-__all__ = ["TrainingInterrupted", "StopSignals", "workers_ignore_stop_signals"]
+__all__ = ["TrainingInterrupted", "StopSignals", "hold_stop_signals"]
 
 log = logging.getLogger("cc_torchrl")
 
@@ -114,12 +114,13 @@ class StopSignals:
 
 
 @contextlib.contextmanager
-def workers_ignore_stop_signals():
-    """Start worker processes with SIGINT and SIGTERM blocked: a blocked signal stays blocked across
-    fork and exec, so that Ctrl-C, which reaches the whole process group, stops the main process
-    between batches instead of killing the workers under it. Here the signals are blocked, not
-    ignored: one that arrives while the workers start is kept (delivered when they are unblocked,
-    or at once on another thread), so it still stops the run."""
+def hold_stop_signals():
+    """Hold SIGINT and SIGTERM back, blocked, while processes start: worker processes (a blocked
+    signal stays blocked across fork and exec, so that Ctrl-C, which reaches the whole process
+    group, stops the main process between batches instead of killing the workers under it), or
+    Ray, which installs handlers of its own as it starts. The signals are blocked, not ignored:
+    one that arrives meanwhile is kept (delivered when they are unblocked, or at once on another
+    thread), so it still stops the run."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
