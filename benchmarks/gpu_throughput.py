@@ -141,7 +141,8 @@ def measure(algo: str, mode: str, device: str, frames: int, warmup: int, run_dir
     ``timed out`` or ``failed``, with ``detail``); a figure that could not be read is None."""
     cmd = command(algo, device, mode, frames, warmup, run_dir, hidden, batch_size, log_every)
     wall, code, stderr = run_bounded(cmd, timeout_s)
-    row = {"algo": algo, "mode": mode, "frames": frames, "warmup": warmup, "wall_s": round(wall, 1),
+    wall = round(wall, 1)  # the row's figure and its detail text come from one number
+    row = {"algo": algo, "mode": mode, "frames": frames, "warmup": warmup, "wall_s": wall,
            "fps": None, "learning_fps": None, "update_share": None, "published_h100": published(algo, mode)}
     if code == 0:
         row.update(status="done", detail=f"done in {wall:.0f} s", fps=frames / wall)
