@@ -44,7 +44,7 @@ def _groups(loss) -> dict:
 
 def _temperature(loss, actor_metadata: dict, batch, optimizers) -> tuple[list, dict]:
     """The temperature's loss, optimized with the actor's (they share no parameter: one backward)."""
-    loss_alpha, metrics = loss.alpha_loss(actor_metadata.pop("log_prob"), batch)
+    loss_alpha, metrics = loss.alpha_loss(actor_metadata["log_prob"], batch)
     terms = [("alpha", loss_alpha, "loss_alpha")] if "alpha" in optimizers else []
     return terms, {**metrics, "loss_alpha": loss_alpha.detach()}
 

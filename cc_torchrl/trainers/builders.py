@@ -23,7 +23,6 @@ from cc_torchrl.objectives.common import ActorCriticLoss
 __all__ = [
     "LOSSES",
     "PIPELINE_LOSS_KEYS",
-    "NOISE_KEYS",
     "build_loss",
     "build_policy",
     "build_optimizers",
@@ -37,8 +36,6 @@ LOSSES: Mapping[str, type[ActorCriticLoss]] = RegistryView("loss_class")
 #: Keys of every ``loss`` group that configure the pipeline, not the loss constructor (an
 #: algorithm adds its own: ``AlgorithmSpec.pipeline_keys``).
 PIPELINE_LOSS_KEYS = frozenset({"name", "gamma", "policy_delay", "exploration_noise", "n_step"})
-#: Constructor keys the built-in algorithms take in fractions of the action scale.
-NOISE_KEYS = ("policy_noise", "noise_clip")
 
 
 def _as_dict(cfg) -> dict:

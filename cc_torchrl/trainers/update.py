@@ -287,9 +287,9 @@ class UpdateStep:
         if actor_step:
             loss_actor, actor_metrics = self._actor_loss(batch, **kwargs)
             extra, extra_metrics = self.spec.actor_terms(self.loss, actor_metrics, batch, self.optimizers)
-            actor_metrics.pop("log_prob", None)  # per sample: not a metric
             self._optimize(("actor", loss_actor, "loss_actor" + suffix), *extra)
-            metrics.update(extra_metrics, **actor_metrics, loss_actor=loss_actor.detach())
+            metrics.update(extra_metrics, **{k: v for k, v in actor_metrics.items() if v.ndim == 0},
+                           loss_actor=loss_actor.detach())
         return metrics
 
     def _captured(self, pair: int | None, actor_step: bool):

@@ -41,7 +41,7 @@ import cc_torchrl.objectives as objectives
 from cc_torchrl.configs import GROUP_SCHEMAS
 from cc_torchrl.objectives.common import ActorCriticLoss
 from cc_torchrl.algorithms import ALGORITHMS
-from cc_torchrl.trainers.builders import NOISE_KEYS, PIPELINE_LOSS_KEYS
+from cc_torchrl.trainers.builders import PIPELINE_LOSS_KEYS
 from config_reference import field_default, yaml_value
 
 logger = logging.getLogger(__name__)
@@ -288,7 +288,7 @@ class LossDefaults(_LossDirective):
             default = "required" if param.default is inspect.Parameter.empty else f"``{param.default!r}``"
             in_config = config_default(name) if name in config else "—"
             note = "fraction of the action scale in the config, action units in the constructor" \
-                if name in NOISE_KEYS else ""
+                if name in ALGORITHMS[option].noise_keys else ""
             if name == "action_spec":
                 note = "the environment's action spec"
             rows.append([f"``{name}``", default, in_config, note])

@@ -14,7 +14,7 @@ from cc_torchrl.algorithms.sac import SACLossConfig
 from cc_torchrl.algorithms.sd3 import SD3LossConfig
 from cc_torchrl.algorithms.td3 import TD3LossConfig
 from cc_torchrl.algorithms import ALGORITHMS
-from cc_torchrl.trainers.builders import LOSSES, NOISE_KEYS, PIPELINE_LOSS_KEYS
+from cc_torchrl.trainers.builders import LOSSES, PIPELINE_LOSS_KEYS
 from tests.conftest import compose_config
 
 CONF = Path(__file__).resolve().parents[2] / "conf"
@@ -115,4 +115,5 @@ def test_loss_schema_matches_the_constructor(name):
         # noise keys are fractions of the action scale in the config, action units in the
         # constructor; for a unit action scale they coincide
         assert value == default, f"{field}: config default {value!r} != constructor default {default!r}"
-    assert set(NOISE_KEYS) & set(fields) == ({"policy_noise", "noise_clip"} if name in ("td3", "sd3") else set())
+    assert set(ALGORITHMS[name].noise_keys) <= set(fields)  # each noise key is a config key the constructor takes
+    assert set(ALGORITHMS[name].noise_keys) == ({"policy_noise", "noise_clip"} if name in ("td3", "sd3") else set())
