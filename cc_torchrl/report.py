@@ -50,6 +50,8 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from cc_torchrl._dotted import flatten
+
 __all__ = ["ReportError", "UnfinishedRun", "Run", "Group", "find_runs", "load_run", "group_runs", "markdown_report",
            "draw_groups", "plot_groups", "main"]
 
@@ -191,15 +193,6 @@ def find_runs(paths: Iterable[str | Path]) -> list[Path]:
     return found
 
 
-def _flatten(node, prefix: str = "") -> dict:
-    if isinstance(node, dict):
-        out = {}
-        for key, value in node.items():
-            out.update(_flatten(value, f"{prefix}{key}."))
-        return out
-    return {prefix[:-1]: node}
-
-
 def _number(value) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
@@ -263,7 +256,7 @@ def _read_config(path: Path) -> dict:
         raise ReportError(f"{where}: unreadable ({' '.join(str(err).split())}); {expected}.") from err
     if not isinstance(config, dict):
         raise ReportError(f"{where}: holds a {type(config).__name__}, not a mapping; {expected}.")
-    return _flatten(config)
+    return flatten(config)
 
 
 def _read_curve(path: Path) -> list[tuple[int, float]]:
