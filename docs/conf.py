@@ -39,6 +39,7 @@ extensions = [
     "loss_reference",
     "benchmark_results",
     "health_reference",
+    "resume_reference",
     "public_api",
 ]
 
