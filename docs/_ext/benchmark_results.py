@@ -300,14 +300,14 @@ def composed_config(command: str) -> dict:
     from hydra.core.global_hydra import GlobalHydra
     from omegaconf import OmegaConf
 
-    from cc_torchrl import report
+    from cc_torchrl._dotted import flatten
     from cc_torchrl.configs import register_configs
 
     register_configs()
     GlobalHydra.instance().clear()
     with initialize_config_module(config_module="cc_torchrl.conf", version_base="1.3"):
         cfg = compose("config", overrides=command.split()[1:])
-    return report._flatten(OmegaConf.to_container(cfg, resolve=True))
+    return flatten(OmegaConf.to_container(cfg, resolve=True))
 
 
 class ReportExample(SphinxDirective):
