@@ -7,6 +7,7 @@ from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
+from cc_torchrl._dotted import flatten
 from cc_torchrl.configs.schema import ConfigError
 from cc_torchrl.trainers.checkpoint import CHECKPOINT_DIR, CheckpointDamaged, intact_checkpoint, read_state
 
@@ -65,16 +66,6 @@ def is_free(key: str) -> bool:
     return any(key == free or key.startswith(free + ".") for free in RESUME_FREE)
 
 
-def _flatten(node, prefix: str = "") -> dict:
-    """``{dotted key: leaf}``; lists are leaves."""
-    if isinstance(node, dict):
-        out = {}
-        for key, value in node.items():
-            out.update(_flatten(value, f"{prefix}.{key}" if prefix else str(key)))
-        return out
-    return {prefix: node}
-
-
 def check_resume(saved: dict, cfg: DictConfig, path: Path) -> None:
     """Refuse a config that differs from the checkpoint's in a key a resume may not change.
 
@@ -83,7 +74,7 @@ def check_resume(saved: dict, cfg: DictConfig, path: Path) -> None:
     """
     if not saved:
         return
-    old, new = _flatten(saved), _flatten(OmegaConf.to_container(cfg, resolve=True))
+    old, new = flatten(saved), flatten(OmegaConf.to_container(cfg, resolve=True))
     for key in sorted(set(old) | set(new)):
         if not is_free(key) and old.get(key) != new.get(key):
             raise ConfigError(
@@ -125,9 +116,9 @@ def resumed_config(saved: dict, cfg: DictConfig, overrides: list[str], defaults:
     Raises:
         ConfigError: an override changes a key the checkpoint fixes (the first, in key order).
     """
-    now = _flatten(OmegaConf.to_container(cfg, resolve=True))
-    base = _flatten(OmegaConf.to_container(defaults, resolve=True))
-    old = _flatten(saved)
+    now = flatten(OmegaConf.to_container(cfg, resolve=True))
+    base = flatten(OmegaConf.to_container(defaults, resolve=True))
+    old = flatten(saved)
     named = _override_keys(overrides, now)
     culprit = {key: line for line, key in named}
     keys = {key for key in now if key in base and now[key] != base[key]} | set(culprit)
