@@ -31,6 +31,8 @@ from tensordict.utils import NestedKey, expand_right
 from torch import Tensor
 from torchrl.envs.utils import ExplorationType, exploration_type
 
+from cc_torchrl.objectives.functional import _tanh_normal_draw
+
 __all__ = ["GaussianExploration", "TanhNormalSampler", "OrnsteinUhlenbeckExploration"]
 
 
@@ -192,11 +194,13 @@ class TanhNormalSampler(TensorDictModuleBase):
 
     The tanh is clamped to :math:`\pm(1 - r)`, with :math:`r` the resolution of the dtype
     (``1e-6`` for float32), as TanhNormal's safe tanh clamps it, and :math:`m + h\,\cdot` is
-    skipped for bounds of :math:`\pm 1`, as TanhNormal skips it. The noise is one
-    ``torch.randn_like(loc)``, the draw of TanhNormal's ``rsample``: the same seed gives the
-    ProbabilisticActor's actions, bit for bit. Where TanhNormal has no closed form (``MODE``
-    raises, ``MEAN`` averages a thousand draws) this module acts deterministically. It writes
-    ``loc``, ``scale`` and the action, no log-probability.
+    skipped for bounds of :math:`\pm 1`, as TanhNormal skips it. The noise is one standard
+    normal draw of ``loc``'s shape, the draw of TanhNormal's ``rsample``, and the arithmetic is
+    TorchRL's, in its order: the same seed gives the ProbabilisticActor's actions, bit for bit.
+    The draw is the one :func:`~cc_torchrl.objectives.functional.tanh_normal_rsample` makes for
+    the SAC loss (one private function computes both), with the clamp. Where TanhNormal has no
+    closed form (``MODE`` raises, ``MEAN`` averages a thousand draws) this module acts
+    deterministically. It writes ``loc``, ``scale`` and the action, no log-probability.
 
     It runs ``head`` itself, not a copy: it acts with the parameters being trained, and a
     collector that syncs the weights of its policy syncs ``head``'s.
@@ -336,14 +340,9 @@ class TanhNormalSampler(TensorDictModuleBase):
         mode = exploration_type()
         if mode is None:
             mode = self.default_interaction_type
-        if mode is ExplorationType.RANDOM:
-            pre = torch.randn_like(loc).mul_(tensordict.get(self.scale_key)).add_(loc)
-        else:
-            pre = loc
-        limit = self._limit(loc.dtype)
-        action = pre.tanh().clamp(-limit, limit)
-        if self._affine:
-            action = (self.half_width * action).add_(self.mid)
+        scale = tensordict.get(self.scale_key) if mode is ExplorationType.RANDOM else None
+        mid, half = (self.mid, self.half_width) if self._affine else (None, None)
+        action, _, _ = _tanh_normal_draw(loc, scale, mid, half, self._limit(loc.dtype))
         tensordict.set(self.action_key, action)
         return tensordict
 

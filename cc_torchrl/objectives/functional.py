@@ -224,8 +224,13 @@ def tanh_normal_rsample(
     the Gaussian density at :math:`u` and the tanh Jacobian in its stable form. This is the
     density of TorchRL's :class:`~torchrl.modules.TanhNormal` drawn by
     ``rsample_and_log_prob``, with the same noise call (one seed, the same draw), written as
-    one function instead of distribution objects built on every call; the numbers agree to
-    float rounding. The log-density never inverts the tanh, so saturated actions stay finite.
+    one function instead of distribution objects built on every call. The action is TorchRL's
+    bit for bit, TorchRL's operations in its order, except where the tanh saturates (TorchRL
+    clamps it to :math:`\pm(1 - r)`, :math:`r` the dtype's resolution; here it is not
+    clamped); the log-density agrees to float rounding. It never inverts the tanh, so
+    saturated actions stay finite. The action is the draw that
+    :class:`~cc_torchrl.modules.TanhNormalSampler` acts with (one private function makes
+    both), less the sampler's clamp.
 
     Args:
         loc: :math:`\mu`, ``[..., A]``.
@@ -243,17 +248,42 @@ def tanh_normal_rsample(
         >>> action.shape, log_prob.shape, bool(action.abs().max() < 1)
         (torch.Size([3, 2]), torch.Size([3]), True)
     """
-    eps = torch.empty(loc.shape, dtype=loc.dtype, device=loc.device).normal_()
-    pre = torch.addcmul(loc, eps, scale)
-    action = pre.tanh()
+    action, eps, pre = _tanh_normal_draw(loc, scale, mid, half)
     # the terms without a gradient first: -eps^2 / 2 - log(2 pi) / 2 - 2 log 2 (- log h)
     const = eps.square().mul_(-0.5).sub_(0.5 * math.log(2 * math.pi) + 2 * math.log(2.0))
     if half is not None:
-        action = torch.addcmul(mid, half, action)
         const = const - half.log()
     # 2 (u + softplus(-2u)) = 2 log(e^u + e^-u), in one stable operation
     log_prob = torch.add(const, torch.logaddexp(pre, -pre), alpha=2).sub_(scale.log()).sum(-1)
     return action, log_prob
+
+
+def _tanh_normal_draw(
+    loc: Tensor, scale: Tensor | None, mid: Tensor | None, half: Tensor | None, limit: float | None = None
+) -> tuple[Tensor, Tensor | None, Tensor]:
+    r"""TorchRL's :class:`~torchrl.modules.TanhNormal` draw: ``(action, eps, pre)``.
+
+    ``eps`` is one standard normal draw of ``loc``'s shape, ``pre = eps * scale + loc`` and
+    ``action = half * tanh(pre) + mid`` (the tanh alone where ``half`` is ``None``), clamped
+    to :math:`\pm` ``limit`` before the affine map where ``limit`` is given. Each step is
+    TorchRL's operation in its order (the draw of ``Normal.rsample``, its ``loc + eps * scale``,
+    the safe tanh's clamp, the affine transform's ``loc + scale * x``), so that one seed gives
+    TorchRL's actions bit for bit. With ``scale=None`` nothing is drawn (``eps`` is ``None``,
+    ``pre`` is ``loc``): the distribution's ``deterministic_sample``. The one implementation
+    of both :func:`tanh_normal_rsample` (the loss's draw, no ``limit``) and
+    :class:`~cc_torchrl.modules.TanhNormalSampler` (the acting step, with its ``limit``).
+    """
+    if scale is None:
+        eps, pre = None, loc
+    else:
+        eps = torch.randn_like(loc, memory_format=torch.contiguous_format)
+        pre = (eps * scale).add_(loc)
+    action = pre.tanh()
+    if limit is not None:
+        action = action.clamp(-limit, limit)
+    if half is not None:
+        action = (half * action).add_(mid)
+    return action, eps, pre
 
 
 def temperature_loss(log_alpha: Tensor, log_prob: Tensor, target_entropy: Tensor | float) -> Tensor:

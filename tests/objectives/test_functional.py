@@ -145,6 +145,27 @@ def test_tanh_normal_rsample_is_torchrls_tanh_normal(bounds):
     assert ((action >= low) & (action <= high)).all()
 
 
+@pytest.mark.parametrize("bounds", [None, (torch.tensor([-1.0, -2.0, 0.0]), torch.tensor([1.0, 0.5, 3.0]))],
+                         ids=["unit", "per-dimension"])
+def test_tanh_normal_rsample_action_is_torchrls_bit_for_bit(bounds):
+    """Where the tanh does not saturate, the action is TorchRL's TanhNormal draw to the last bit (its operations, in its order)."""
+    from torchrl.modules import TanhNormal
+    from torchrl.modules.distributions.utils import rsample_and_log_prob
+
+    g = torch.Generator().manual_seed(2)
+    loc, scale = torch.randn(256, 3, generator=g), 0.05 + torch.rand(256, 3, generator=g)
+    low, high = bounds if bounds is not None else (-torch.ones(3), torch.ones(3))
+    torch.manual_seed(4)
+    ref_action, _ = rsample_and_log_prob(TanhNormal(loc=loc, scale=scale, low=low, high=high))
+    torch.manual_seed(4)
+    action, _ = F.tanh_normal_rsample(loc, scale, *(() if bounds is None else ((high + low) / 2, (high - low) / 2)))
+    assert torch.equal(action, ref_action)
+    # a transposed location draws in TorchRL's (contiguous) order all the same
+    torch.manual_seed(4)
+    transposed, _ = F.tanh_normal_rsample(loc.t().contiguous().t(), scale, *(() if bounds is None else ((high + low) / 2, (high - low) / 2)))
+    assert torch.equal(transposed, ref_action)
+
+
 def test_tanh_normal_rsample_log_density_by_hand():
     """log N(u; mu, sigma) - log|d a / d u| for a = m + h tanh(u), written out for one draw."""
     loc, scale = torch.tensor([[0.3, -0.2]]), torch.tensor([[0.5, 1.5]])
