@@ -31,6 +31,9 @@ from tensordict.utils import NestedKey, expand_right
 from torch import Tensor
 from torchrl.envs.utils import ExplorationType, exploration_type
 
+from cc_torchrl.objectives.engine import tanh_normal_bounds
+from cc_torchrl.objectives.functional import _tanh_normal_draw
+
 from cc_torchrl.objectives.functional import _tanh_normal_draw
 
 __all__ = ["GaussianExploration", "TanhNormalSampler", "OrnsteinUhlenbeckExploration"]
@@ -284,29 +287,23 @@ class TanhNormalSampler(TensorDictModuleBase):
 
         ``actor`` is a probabilistic sequence of two modules -- a head writing the
         distribution's ``loc`` and ``scale``, then a module drawing from a
-        :class:`~torchrl.modules.TanhNormal` with default options (``tanh_loc=False``,
-        ``safe_tanh=True``) -- as :func:`~cc_torchrl.modules.make_tanh_normal_actor` builds it.
-        The bounds, keys and ``default_interaction_type`` are the actor's; its head is shared,
-        not copied.
+        :class:`~torchrl.modules.TanhNormal` with default options -- as
+        :func:`~cc_torchrl.modules.make_tanh_normal_actor` builds it. The distributions taken
+        are those the SAC loss's raw-tensor draw takes (one parser,
+        ``cc_torchrl.objectives.engine.tanh_normal_bounds``): ``distribution_class`` TanhNormal
+        itself, and ``distribution_kwargs`` holding only ``low`` and ``high``, ``tanh_loc=False``,
+        ``safe_tanh=True``, ``event_dims`` ``None`` or ``1``, and ``upscale`` (unread without
+        ``tanh_loc``). Here the bounds must be tensors, one per action dimension (at least one
+        of the two; the other may be a number). The bounds, keys and
+        ``default_interaction_type`` are the actor's; its head is shared, not copied.
         """
-        from torchrl.modules import TanhNormal
-
         owner = f"{cls.__name__}.from_actor"
         modules = list(getattr(actor, "module", None) or [])
         prob = modules[-1] if len(modules) == 2 else None
         if prob is None or not hasattr(prob, "distribution_class"):
             raise ValueError(f"{owner}: actor={type(actor).__name__} is not supported; expected a probabilistic "
                              "actor of two modules (a head writing loc and scale, then the distribution's).")
-        if prob.distribution_class is not TanhNormal:
-            raise ValueError(f"{owner}: the actor's distribution_class={prob.distribution_class.__name__} is not "
-                             "supported; expected torchrl.modules.TanhNormal.")
-        kwargs = dict(prob.distribution_kwargs)
-        low, high = kwargs.pop("low", -1.0), kwargs.pop("high", 1.0)
-        defaults = {"tanh_loc": False, "safe_tanh": True}
-        changed = {k: kwargs[k] for k, v in defaults.items() if k in kwargs and kwargs[k] != v}
-        if changed or set(kwargs) - set(defaults) - {"upscale", "event_dims"}:
-            raise ValueError(f"{owner}: the actor's distribution_kwargs={prob.distribution_kwargs!r} are not "
-                             f"supported; expected only low, high and the defaults {defaults}.")
+        low, high = tanh_normal_bounds(prob, owner)
         if getattr(prob, "num_samples", None) is not None:
             raise ValueError(f"{owner}: the actor draws num_samples={prob.num_samples}; expected one draw per call.")
         params = dict(zip(prob.dist_keys, prob.in_keys, strict=True))

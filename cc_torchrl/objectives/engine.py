@@ -218,20 +218,65 @@ def _gaussian_actor(actor, action_key: NestedKey):
     return plan, extractor, prob
 
 
-def _tanh_normal_bounds(prob, device, dtype) -> tuple | None:
-    """``(mid, half)`` for :func:`~cc_torchrl.objectives.functional.tanh_normal_rsample`.
+#: The options of a :class:`~torchrl.modules.TanhNormal` that :func:`tanh_normal_bounds` takes,
+#: TorchRL's defaults (``event_dims`` may also be ``1``, which is what ``None`` means for an action).
+TANH_NORMAL_DEFAULTS = {"tanh_loc": False, "safe_tanh": True, "event_dims": None}
 
-    ``(None, None)`` for bounds of +-1; ``None`` where the actor's distribution is not a
-    :class:`~torchrl.modules.TanhNormal` with default options (it is then built as usual).
+
+def tanh_normal_bounds(prob, owner: str) -> tuple:
+    """The ``(low, high)`` of a probabilistic module drawing from TorchRL's TanhNormal, as given.
+
+    The distributions that the SAC loss's raw-tensor draw
+    (:func:`~cc_torchrl.objectives.functional.tanh_normal_rsample`) and
+    :meth:`TanhNormalSampler.from_actor <cc_torchrl.modules.TanhNormalSampler.from_actor>`
+    reproduce: ``prob.distribution_class`` is :class:`~torchrl.modules.TanhNormal` itself and
+    its ``distribution_kwargs`` hold nothing but
+
+    * ``low`` and ``high``, numbers or tensors (TanhNormal's ``-1`` and ``1`` where absent;
+      TanhNormal has no ``min`` and ``max``);
+    * ``tanh_loc=False``, ``safe_tanh=True`` and ``event_dims=None`` or ``1`` (TorchRL's
+      defaults: the location as it is, the tanh clamped, the log-probability summed over the
+      action's dimension);
+    * ``upscale``, which only ``tanh_loc=True`` reads.
+
+    Raises:
+        ValueError: naming ``owner``, the distribution class or keyword arguments, and what
+            was expected, for any other distribution.
+
+    Examples:
+        >>> import torch
+        >>> from torchrl.data import Bounded
+        >>> from cc_torchrl.modules import make_tanh_normal_actor
+        >>> actor = make_tanh_normal_actor(3, Bounded(-torch.ones(2), 2 * torch.ones(2), (2,)), hidden_sizes=(4,))
+        >>> tanh_normal_bounds(actor.module[1], "example")
+        (tensor([-1., -1.]), tensor([2., 2.]))
     """
     from torchrl.modules import TanhNormal
 
+    if prob.distribution_class is not TanhNormal:
+        raise ValueError(f"{owner}: the actor's distribution_class={prob.distribution_class.__name__} is not "
+                         "supported; expected torchrl.modules.TanhNormal.")
     kwargs = dict(prob.distribution_kwargs)
     low, high = kwargs.pop("low", -1.0), kwargs.pop("high", 1.0)
-    defaults = {"safe_tanh": True, "tanh_loc": False, "event_dims": None}
-    if prob.distribution_class is not TanhNormal or any(kwargs.get(k, v) != v for k, v in defaults.items()):
-        return None
-    if set(kwargs) - set(defaults) - {"upscale"}:
+    kwargs.pop("upscale", None)
+    event_dims = kwargs.pop("event_dims", None)
+    options = {k: kwargs.pop(k, v) for k, v in TANH_NORMAL_DEFAULTS.items() if k != "event_dims"}
+    if kwargs or any(options[k] != TANH_NORMAL_DEFAULTS[k] for k in options) or event_dims not in (None, 1):
+        raise ValueError(f"{owner}: the actor's distribution_kwargs={prob.distribution_kwargs!r} are not "
+                         f"supported; expected only low, high and the defaults {TANH_NORMAL_DEFAULTS} "
+                         "(event_dims None or 1; upscale, unread without tanh_loc).")
+    return low, high
+
+
+def _tanh_normal_bounds(prob, device, dtype) -> tuple | None:
+    """``(mid, half)`` for :func:`~cc_torchrl.objectives.functional.tanh_normal_rsample`.
+
+    ``(None, None)`` for bounds of +-1; ``None`` where the actor's distribution is not one
+    that :func:`tanh_normal_bounds` takes (it is then built as usual).
+    """
+    try:
+        low, high = tanh_normal_bounds(prob, "StochasticActor")
+    except ValueError:
         return None
     low, high = torch.as_tensor(low, device=device, dtype=dtype), torch.as_tensor(high, device=device, dtype=dtype)
     if bool((low == -1).all()) and bool((high == 1).all()):

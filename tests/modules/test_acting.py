@@ -354,6 +354,28 @@ def test_from_actor_rejects_other_actors_by_name(make, match):
         TanhNormalSampler.from_actor(make())
 
 
+@pytest.mark.parametrize(
+    "options, taken",
+    [({}, True), ({"event_dims": 1}, True), ({"upscale": 3.0}, True), ({"tanh_loc": False, "safe_tanh": True}, True),
+     ({"event_dims": 2}, False), ({"tanh_loc": True}, False), ({"safe_tanh": False}, False), ({"min": -1.0}, False)],
+)
+def test_from_actor_takes_the_tanh_normals_the_sac_loss_draws_itself(options, taken):
+    """One parser of a TanhNormal's options: the sampler takes exactly those the SAC loss's raw-tensor draw takes."""
+    from cc_torchrl.objectives.engine import StochasticActor
+
+    actor = ProbabilisticActor(TensorDictModule(nn_sequential(), ["observation"], ["loc", "scale"]),
+                               in_keys=["loc", "scale"], distribution_class=TanhNormal,
+                               distribution_kwargs={"low": -torch.ones(2), "high": 2 * torch.ones(2), **options})
+    assert StochasticActor(actor, action_key="action", device="cpu", dtype=torch.float32).tanh_normal is taken
+    if taken:
+        sampler = TanhNormalSampler.from_actor(actor)
+        assert torch.equal(sampler.high, 2 * torch.ones(2))
+    else:
+        with pytest.raises(ValueError, match=r"from_actor: the actor's distribution_kwargs=.* are not supported; "
+                                             r"expected only low, high and the defaults"):
+            TanhNormalSampler.from_actor(actor)
+
+
 def test_sampler_rejects_bad_arguments_by_name():
     head = TensorDictModule(nn_sequential(), ["observation"], ["loc", "scale"])
     with pytest.raises(ValueError, match=r"low=\[1\.0, -1\.0\] is not below high=\[1\.0, 1\.0\]"):
