@@ -31,65 +31,11 @@ from tensordict.utils import NestedKey, expand_right
 from torch import Tensor
 from torchrl.envs.utils import ExplorationType, exploration_type
 
+from cc_torchrl.objectives.common import check_per_dimension, checked_bounds
 from cc_torchrl.objectives.engine import tanh_normal_bounds
 from cc_torchrl.objectives.functional import _tanh_normal_draw
 
-from cc_torchrl.objectives.functional import _tanh_normal_draw
-
 __all__ = ["GaussianExploration", "TanhNormalSampler", "OrnsteinUhlenbeckExploration"]
-
-
-def _as_tensor(name: str, value, owner: str, like: Tensor | None = None) -> Tensor:
-    """``value`` as a floating-point tensor (on ``like``'s device and dtype where given)."""
-    try:
-        if like is not None:
-            tensor = torch.as_tensor(value, dtype=like.dtype, device=like.device)
-        else:
-            tensor = torch.as_tensor(value)
-            if not tensor.dtype.is_floating_point:
-                tensor = tensor.to(torch.get_default_dtype())
-    except (TypeError, ValueError, RuntimeError) as err:
-        raise ValueError(f"{owner}: {name}={value!r} is not supported; "
-                         f"expected a number or a tensor ({err}).") from None
-    return tensor.detach().clone()
-
-
-def _bounds(low, high, owner: str) -> tuple[Tensor, Tensor]:
-    """Checked ``(low, high)``: tensors of one shape, ``low < high`` in every dimension, no NaN."""
-    low = _as_tensor("low", low, owner)
-    high = _as_tensor("high", high, owner, like=low)
-    if low.dim() == 0:
-        raise ValueError(f"{owner}: low={low.tolist()!r} is not supported; expected one bound per action "
-                         "dimension (a tensor with at least one dimension).")
-    if low.shape != high.shape:
-        raise ValueError(f"{owner}: high has shape {tuple(high.shape)} and low {tuple(low.shape)}; "
-                         "expected one shape (one bound per action dimension).")
-    if bool(low.isnan().any()) or bool(high.isnan().any()):
-        raise ValueError(f"{owner}: low={low.tolist()!r}, high={high.tolist()!r} hold NaN; expected numbers.")
-    if not bool((low < high).all()):
-        raise ValueError(f"{owner}: low={low.tolist()!r} is not below high={high.tolist()!r} in every "
-                         "dimension; expected low < high.")
-    return low, high
-
-
-def _per_dimension(name: str, value, low: Tensor, owner: str, *, positive: bool | None) -> Tensor:
-    """``value`` (a number or a tensor broadcastable to ``low``), finite and ``>= 0`` (``> 0``;
-    ``positive=None``: finite, of either sign)."""
-    tensor = _as_tensor(name, value, owner, like=low)
-    try:
-        fits = torch.broadcast_shapes(tensor.shape, low.shape) == low.shape
-    except RuntimeError:
-        fits = False
-    if not fits:
-        raise ValueError(f"{owner}: {name} has shape {tuple(tensor.shape)}; expected a number or a shape that "
-                         f"broadcasts to the bounds' {tuple(low.shape)}.")
-    bad = ~tensor.isfinite()
-    if positive is not None:
-        bad |= (tensor <= 0) if positive else (tensor < 0)
-    if bool(bad.any()):
-        expected = "finite" if positive is None else "finite and > 0" if positive else "finite and >= 0"
-        raise ValueError(f"{owner}: {name}={tensor.tolist()!r} is not supported; expected values {expected}.")
-    return tensor
 
 
 def _key_tuple(key: NestedKey) -> tuple:
@@ -147,9 +93,9 @@ class GaussianExploration(TensorDictModuleBase):
 
     def __init__(self, low, high, sigma, scale=None, *, action_key: NestedKey = "action") -> None:
         owner = type(self).__name__
-        low, high = _bounds(low, high, owner)
-        sigma = _per_dimension("sigma", sigma, low, owner, positive=False)
-        scale = _per_dimension("scale", 1.0 if scale is None else scale, low, owner, positive=True)
+        low, high = checked_bounds(low, high, owner)
+        sigma = check_per_dimension("sigma", sigma, low, owner, positive=False)
+        scale = check_per_dimension("scale", 1.0 if scale is None else scale, low, owner, positive=True)
         super().__init__()
         self.action_key = action_key
         self.in_keys = [action_key]
@@ -258,7 +204,7 @@ class TanhNormalSampler(TensorDictModuleBase):
         if missing:
             raise ValueError(f"{owner}: head writes {list(head.out_keys)}, not {missing}; expected its out_keys to "
                              f"hold loc_key={loc_key!r} and scale_key={scale_key!r}.")
-        low, high = _bounds(low, high, owner)
+        low, high = checked_bounds(low, high, owner)
         if not bool((low.isfinite() & high.isfinite()).all()):
             raise ValueError(f"{owner}: low={low.tolist()!r}, high={high.tolist()!r} are not all finite; "
                              "expected finite bounds (the tanh maps onto [low, high]).")
@@ -441,10 +387,10 @@ class OrnsteinUhlenbeckExploration(TensorDictModuleBase):
         steps_key: NestedKey = "_ou_steps",
     ) -> None:
         owner = type(self).__name__
-        low, high = _bounds(low, high, owner)
-        theta = _per_dimension("theta", theta, low, owner, positive=False)
-        sigma = _per_dimension("sigma", sigma, low, owner, positive=False)
-        mu = _per_dimension("mu", mu, low, owner, positive=None)
+        low, high = checked_bounds(low, high, owner)
+        theta = check_per_dimension("theta", theta, low, owner, positive=False)
+        sigma = check_per_dimension("sigma", sigma, low, owner, positive=False)
+        mu = check_per_dimension("mu", mu, low, owner, positive=None)
         if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt <= 0:
             raise ValueError(f"{owner}: dt={dt!r} is not supported; expected a finite number > 0.")
         keys = {"action_key": action_key, "noise_key": noise_key, "steps_key": steps_key}

@@ -74,11 +74,79 @@ def check_positive_int(name: str, value) -> None:
         raise ValueError(f"{name}={value!r} is not supported; expected an integer >= 1.")
 
 
+def _out_of_range(tensor: Tensor, positive: bool | None) -> bool:
+    """Whether an entry is not finite, or (``positive``) ``<= 0``, or (``positive=False``) ``< 0``."""
+    bad = ~tensor.isfinite()
+    if positive is not None:
+        bad |= (tensor <= 0) if positive else (tensor < 0)
+    return bool(bad.any())
+
+
 def check_non_negative(name: str, value) -> None:
     """Raise unless every entry of ``value`` is a finite number >= 0."""
-    tensor = torch.as_tensor(value, dtype=torch.float64)
-    if not bool(torch.isfinite(tensor).all()) or bool((tensor < 0).any()):
+    if _out_of_range(torch.as_tensor(value, dtype=torch.float64), positive=False):
         raise ValueError(f"{name}={value!r} is not supported; expected a finite value >= 0.")
+
+
+def as_float_tensor(name: str, value, owner: str, like: Tensor | None = None) -> Tensor:
+    """``value`` as a floating-point tensor, detached and copied (on ``like``'s device and dtype where given).
+
+    A value that is neither a number nor a tensor (nor a list of numbers) raises a
+    ``ValueError`` naming ``owner``, ``name`` and the value.
+    """
+    try:
+        if like is not None:
+            tensor = torch.as_tensor(value, dtype=like.dtype, device=like.device)
+        else:
+            tensor = torch.as_tensor(value)
+            if not tensor.dtype.is_floating_point:
+                tensor = tensor.to(torch.get_default_dtype())
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise ValueError(f"{owner}: {name}={value!r} is not supported; "
+                         f"expected a number or a tensor ({err}).") from None
+    return tensor.detach().clone()
+
+
+def checked_bounds(low, high, owner: str) -> tuple[Tensor, Tensor]:
+    """Checked ``(low, high)`` of an acting module: tensors of one shape, ``low < high`` in every dimension, no NaN.
+
+    ``high`` takes ``low``'s dtype and device; either bound may be infinite. Each violation
+    raises a ``ValueError`` naming ``owner``, the bound and its value.
+    """
+    low = as_float_tensor("low", low, owner)
+    high = as_float_tensor("high", high, owner, like=low)
+    if low.dim() == 0:
+        raise ValueError(f"{owner}: low={low.tolist()!r} is not supported; expected one bound per action "
+                         "dimension (a tensor with at least one dimension).")
+    if low.shape != high.shape:
+        raise ValueError(f"{owner}: high has shape {tuple(high.shape)} and low {tuple(low.shape)}; "
+                         "expected one shape (one bound per action dimension).")
+    if bool(low.isnan().any()) or bool(high.isnan().any()):
+        raise ValueError(f"{owner}: low={low.tolist()!r}, high={high.tolist()!r} hold NaN; expected numbers.")
+    if not bool((low < high).all()):
+        raise ValueError(f"{owner}: low={low.tolist()!r} is not below high={high.tolist()!r} in every "
+                         "dimension; expected low < high.")
+    return low, high
+
+
+def check_per_dimension(name: str, value, low: Tensor, owner: str, *, positive: bool | None) -> Tensor:
+    """``value`` (a number or a tensor broadcastable to ``low``) as a tensor like ``low``, checked.
+
+    Finite and ``>= 0`` (``positive=False``), ``> 0`` (``True``) or of either sign (``None``);
+    a violation raises a ``ValueError`` naming ``owner``, ``name`` and the value.
+    """
+    tensor = as_float_tensor(name, value, owner, like=low)
+    try:
+        fits = torch.broadcast_shapes(tensor.shape, low.shape) == low.shape
+    except RuntimeError:
+        fits = False
+    if not fits:
+        raise ValueError(f"{owner}: {name} has shape {tuple(tensor.shape)}; expected a number or a shape that "
+                         f"broadcasts to the bounds' {tuple(low.shape)}.")
+    if _out_of_range(tensor, positive):
+        expected = "finite" if positive is None else "finite and > 0" if positive else "finite and >= 0"
+        raise ValueError(f"{owner}: {name}={tensor.tolist()!r} is not supported; expected values {expected}.")
+    return tensor
 
 
 def action_bounds(action_spec: TensorSpec | None, action_key: NestedKey, owner: str) -> tuple[Tensor, Tensor]:
@@ -107,7 +175,8 @@ def resolve_bounds(
 ) -> tuple[Tensor, Tensor]:
     """The action bounds from exactly one of ``action_spec`` and ``bounds``, as TorchRL's TD3 takes them.
 
-    ``bounds`` is ``(low, high)``: numbers or tensors (one value per action dimension).
+    ``bounds`` is ``(low, high)``: numbers or tensors (one value per action dimension), made
+    floating-point tensors by ``as_float_tensor`` (``high`` in ``low``'s dtype and device).
 
     Examples:
         >>> resolve_bounds(None, (-2.0, 2.0), "action", "TD3Loss")
@@ -124,11 +193,11 @@ def resolve_bounds(
         low, high = bounds
     except (TypeError, ValueError):
         raise ValueError(f"{owner}: bounds={bounds!r} is not supported; expected a pair (low, high).") from None
-    low = torch.as_tensor(low, dtype=torch.get_default_dtype()) if not isinstance(low, Tensor) else low
-    high = torch.as_tensor(high, dtype=low.dtype, device=low.device) if not isinstance(high, Tensor) else high
+    low = as_float_tensor("bounds' low", low, owner)
+    high = as_float_tensor("bounds' high", high, owner, like=low)
     if bool((low > high).any()):
         raise ValueError(f"{owner}: bounds={bounds!r} has a low bound above its high bound.")
-    return low.clone(), high.clone()
+    return low, high
 
 
 def reject_deprecated(owner: str, *, gamma=None, priority_key=None) -> None:

@@ -87,6 +87,16 @@ def test_action_spec_is_required_and_bounded():
         TD3Loss(deterministic_actor(), critics(2), action_spec=Unbounded((2,)))
 
 
+def test_a_bounds_pair_is_made_floating_point_and_a_bad_bound_is_named():
+    loss = TD3Loss(deterministic_actor(), critics(2), bounds=(torch.tensor([-1, -2]), torch.tensor([1, 2])))
+    assert loss.action_low.dtype == loss.action_high.dtype == torch.get_default_dtype()
+    assert loss.action_low.tolist() == [-1.0, -2.0] and loss.action_high.tolist() == [1.0, 2.0]
+    with pytest.raises(ValueError, match=r"TD3Loss: bounds' low='a' is not supported; expected a number or a tensor"):
+        TD3Loss(deterministic_actor(), critics(2), bounds=("a", 1.0))
+    with pytest.raises(ValueError, match=r"TD3Loss: bounds=\(1.0, -1.0\) has a low bound above its high bound"):
+        TD3Loss(deterministic_actor(), critics(2), bounds=(1.0, -1.0))
+
+
 @pytest.mark.parametrize("policy_noise", [0.0, 0.4])
 def test_matches_torchrl_td3(policy_noise):
     actor, qs = deterministic_actor(), critics(2)
