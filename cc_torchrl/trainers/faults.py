@@ -4,14 +4,14 @@ cannot be written.
 
 The training loop raises these; ``cc-train`` reports each as one line and exits 3
 (:class:`NonFiniteDataError`), 4 (:class:`EnvCrashError`, :class:`WorkerDiedError`) or 5
-(:class:`OutputError`). ``WorkerWatch`` is the thread that notices a dead worker.
+(:class:`OutputError`). ``WorkerWatch`` is the thread that notices a dead worker;
+:mod:`cc_torchrl.trainers.fault_translation` turns the exceptions that reach the loop into these.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import re
 import signal
 import threading
 from pathlib import Path
@@ -21,7 +21,7 @@ import torch
 from tensordict import TensorDictBase
 
 __all__ = ["NonFiniteDataError", "EnvCrashError", "WorkerDiedError", "RayActorDied", "OutputError", "find_non_finite",
-           "env_call", "env_error_in", "WorkerEnvGuard", "worker_env_error"]
+           "env_call", "WorkerEnvGuard", "worker_env_error"]
 
 
 def one_line(text) -> str:
@@ -89,26 +89,6 @@ class WorkerDiedError(RuntimeError):
             f"(the out-of-memory killer, or an environment that crashed its process); "
             f"{_kept(self.checkpoint, self.emergency)}. Run again with resume=true to continue."
         )
-
-
-def env_error_in(text: str) -> tuple[str, str] | None:
-    """``(call, "Type: message")`` of an environment's ``step`` or ``reset`` that raised, from the
-    traceback a Ray error carries as text (its frames are gone); ``None`` if none of its frames is one.
-
-    Examples:
-        >>> env_error_in('Traceback (most recent call last):\\n  File "/home/me/envs.py", line 9, in step\\n'
-        ...              '    raise RuntimeError("boom")\\nRuntimeError: boom\\n')
-        ('step()', 'RuntimeError: boom')
-        >>> env_error_in("ray.exceptions.RayActorError: The actor died unexpectedly") is None
-        True
-    """
-    first = text.split("During handling of the above exception")[0]
-    calls = re.findall(r'File "([^"]+)", line \d+, in (step|reset)\n', first)
-    if not calls:
-        return None
-    own = [call for path, call in calls if "site-packages" not in path]  # the user's environment, not a wrapper
-    lines = [line for line in first.splitlines() if re.match(r"[A-Za-z_][\w.]*(: |$)", line)]
-    return f"{(own or [calls[-1][1]])[-1]}()", (lines[-1] if lines else "an exception")
 
 
 class RayActorDied(WorkerDiedError):
@@ -267,10 +247,19 @@ class WorkerWatch:
             raise self.dead
 
     def check(self) -> None:
+        """Raise :class:`WorkerDied` if a worker was seen dead."""
         if self.dead is not None:
             raise self.dead
 
+    def poll(self) -> None:
+        """:meth:`check`, after a look at the workers now (not only at the thread's last look)."""
+        for i, proc in enumerate(self.procs):
+            if self.dead is None and not proc.is_alive():
+                self.dead = self.WorkerDied(i, proc.pid, proc.exitcode)
+        self.check()
+
     def blocking(self):
+        """A context for the main thread's waits on the collector: a death seen meanwhile raises at once."""
         watch = self
 
         class _Blocking:

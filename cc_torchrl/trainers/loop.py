@@ -32,7 +32,6 @@ import contextlib
 import functools
 import logging
 import math
-import re
 import shutil
 import signal
 import time
@@ -53,9 +52,8 @@ from cc_torchrl.trainers.builders import build_loss, build_optimizers, build_pol
 from cc_torchrl.trainers.checkpoint import (CheckpointDamaged, best_checkpoint, load_checkpoint, read_manifest,
                                             remove_best, save_best, save_checkpoint)
 from cc_torchrl.trainers.evaluation import evaluate, mean_std
-from cc_torchrl.trainers.faults import (EnvCrashError, NonFiniteDataError, OutputError, WorkerDiedError, WorkerEnvGuard,
-                                        RayActorDied, WorkerWatch, env_call, env_error_in, find_non_finite,
-                                        worker_env_error)
+from cc_torchrl.trainers.fault_translation import CollectorFaults
+from cc_torchrl.trainers.faults import NonFiniteDataError, WorkerEnvGuard, find_non_finite
 from cc_torchrl.trainers.health import HealthMonitor
 from cc_torchrl.trainers.outputs import (check_logger, check_video_logger, make_logger, plot_curve, segment_summary,
                                          takes_videos, trim_csv_logs, write_json, writing)
@@ -129,6 +127,10 @@ class Run:
         self.ray = cfg.collector.name == "ray"  # Ray actors collect, here or on a cluster
         self.pushes = self.multi or self.ray  # the workers hold their own copy of the weights
         self.worker_errors = run_dir / ".worker_errors"  # what a worker's environment raised (multi_sync, async)
+        # what the collector, its workers and the environments raise, as the run's one-line faults
+        self.faults = CollectorFaults(cfg.env.name, cfg.collector.name, cfg.collector.num_workers, self.worker_errors,
+                                      checkpoint=self.emergency_checkpoint, frames=lambda: self.state.frames,
+                                      multi=self.multi)
         self.unsynced = 0  # updates since the workers last received the policy weights
         self.window: list = []
         frames = state.frames
@@ -152,15 +154,15 @@ class Run:
         with StopSignals.current() as self.stop:
             if self.stop.signum is not None:  # a signal during start-up: stop before any worker starts
                 self.stop_on_signal()
-            self.collector = self._make_collector()
-            self.watch = WorkerWatch(getattr(self.collector, "procs", ()) if self.multi else ())
+            with self.faults.starting():
+                self.collector = self._make_collector()
+            self.watch = self.faults.attach(self.collector)
             self.state.start_segment()  # this segment's wall time, and its steps' seconds, count from here
             clock = self.state.clock
             batches = iter(self.collector)
             progress = Progress(self.total, self.state.frames)
-            dead_workers = False
-            with (self.watch if self.multi else contextlib.nullcontext()):
-                try:
+            try:
+                with (self.watch if self.multi else contextlib.nullcontext()), self.faults.running():
                     while self.state.frames < self.total and self.stop.signum is None:
                         with clock("collect"):
                             batch = self.collect(batches)
@@ -178,45 +180,17 @@ class Run:
                         progress.update(self.state.frames, batch.numel(), self._last_return())
                     if self.stop.signum is not None:  # the checkpoint first, then the workers' shutdown
                         self.stop_on_signal()
-                except WorkerWatch.WorkerDied as died:
-                    dead_workers = True
-                    path, now = self.emergency_checkpoint()
-                    recorded = worker_env_error(self.worker_errors)
-                    if recorded is not None:  # the worker's environment raised: name its call
-                        raise EnvCrashError(self.cfg.env.name, recorded[0], recorded[1], self.state.frames, path,
-                                            now) from None
-                    raise WorkerDiedError(died.worker + 1, self.cfg.collector.num_workers, died.pid, died.exitcode,
-                                          self.state.frames, path, now) from None
-                finally:
-                    progress.close()
-                    self._close_collector(dead_workers)
-                return self.finish()
+            finally:
+                progress.close()
+                self._close_collector()
+            return self.finish()
 
     # -- the steps -----------------------------------------------------------------------------
 
     def collect(self, batches):
         """The next batch from the collector (``None`` when it is exhausted); an environment error ends the run."""
-        try:
-            with self.watch.blocking():
-                return next(batches)
-        except StopIteration:
-            return None
-        except WorkerWatch.WorkerDied:
-            raise
-        except Exception as err:  # noqa: BLE001 - the environment's own exceptions surface here
-            if self.ray:
-                self._ray_failure(err)  # a Ray actor died or raised: one line, after a checkpoint
-            call = env_call(err)
-            if call is None and not self.multi:
-                raise
-            recorded = worker_env_error(self.worker_errors) if self.multi else None
-            if self.multi and recorded is None:
-                self.watch.check()  # a worker that died with it is reported as such
-            path, now = self.emergency_checkpoint()
-            if recorded is not None:  # a worker's environment raised: its call, from its record
-                call, err = recorded
-            raise EnvCrashError(self.cfg.env.name, call or "a collector worker", err, self.state.frames, path,
-                                now) from None
+        with self.faults.collecting(), self.watch.blocking():
+            return next(batches, None)
 
     def store(self, batch) -> None:
         """Check the batch for NaN and Inf, then add it to the replay buffer."""
@@ -283,22 +257,9 @@ class Run:
     def evaluate_when_due(self) -> None:
         if self.state.frames < self.next_eval:
             return
-        with self.state.clock("evaluate"):
-            self._evaluate_guarded()
-        self.next_eval = (self.state.frames // self.cfg.eval.every + 1) * self.cfg.eval.every
-
-    def _evaluate_guarded(self) -> None:
-        """An evaluation; an environment that raises ends the run, after a checkpoint."""
-        try:
+        with self.state.clock("evaluate"), self.faults.evaluating():  # an environment that raises ends the run
             self.evaluate()
-        except OutputError:
-            raise
-        except Exception as err:  # noqa: BLE001
-            call = env_call(err)
-            if call is None:
-                raise
-            path, now = self.emergency_checkpoint()
-            raise EnvCrashError(self.cfg.env.name, f"{call} (evaluation)", err, self.state.frames, path, now) from err
+        self.next_eval = (self.state.frames // self.cfg.eval.every + 1) * self.cfg.eval.every
 
     def evaluate(self) -> None:
         """``eval.episodes`` deterministic episodes; their mean and spread join the curve and the logs."""
@@ -435,61 +396,30 @@ class Run:
                                         observation_stats=self.state.observation_stats,
                                         num_envs=cfg.collector.num_envs, vectorization=cfg.collector.vectorization,
                                         **_env_kwargs(cfg, track_episode_starts=self.episode_starts))
-        try:
-            if self.multi:
-                shutil.rmtree(self.worker_errors, ignore_errors=True)
-                with hold_stop_signals():
-                    collector = make_collector(cfg.collector.name, WorkerEnvGuard(make_copies, self.worker_errors),
-                                               self.policy, num_workers=cfg.collector.num_workers, **kwargs)
-            elif self.ray:  # Ray actors, here or on a cluster (the run directory may be far)
-                # Ray installs SIGTERM handlers of its own as it starts (one exits, one aborts): the signals wait,
-                # blocked, until this run's handlers are back
-                with hold_stop_signals():
-                    collector = make_collector("ray", make_copies, self.policy, num_workers=cfg.collector.num_workers,
-                                               ray_address=cfg.collector.get("ray_address"), **kwargs)
-                    self.stop.claim()
-                # the actors' ids, to name the one that dies (the collector forgets them when one does)
-                self.ray_actors = [actor._ray_actor_id.hex() for actor in collector.remote_collectors]
-            else:
-                env = self.env if cfg.collector.num_envs == 1 else make_copies()
-                # cudagraphs on CUDA: TorchRL captures the acting policy too (it reads no value on the host:
-                # tests), here only, where it shares the learner's weights in place
-                capture = bool(cfg.cudagraphs) and torch.device(self.device).type == "cuda"
-                collector = make_collector("sync", make_copies, self.policy, env=env, cudagraph_policy=capture,
-                                           **kwargs)
-            collector.set_seed(cfg.seed + frames)
-        except Exception as err:  # noqa: BLE001 - the environment's first reset runs here
-            if self.ray:
-                self._ray_failure(err)  # an actor that could not start: one line
-            call = env_call(err)
-            if call is None:
-                raise
-            raise EnvCrashError(cfg.env.name, call, err, frames, self.last_ckpt["path"], False) from err
+        if self.multi:
+            shutil.rmtree(self.worker_errors, ignore_errors=True)
+            with hold_stop_signals():
+                collector = make_collector(cfg.collector.name, WorkerEnvGuard(make_copies, self.worker_errors),
+                                           self.policy, num_workers=cfg.collector.num_workers, **kwargs)
+        elif self.ray:  # Ray actors, here or on a cluster (the run directory may be far)
+            # Ray installs SIGTERM handlers of its own as it starts (one exits, one aborts): the signals wait,
+            # blocked, until this run's handlers are back
+            with hold_stop_signals():
+                collector = make_collector("ray", make_copies, self.policy, num_workers=cfg.collector.num_workers,
+                                           ray_address=cfg.collector.get("ray_address"), **kwargs)
+                self.stop.claim()
+        else:
+            env = self.env if cfg.collector.num_envs == 1 else make_copies()
+            # cudagraphs on CUDA: TorchRL captures the acting policy too (it reads no value on the host:
+            # tests), here only, where it shares the learner's weights in place
+            capture = bool(cfg.cudagraphs) and torch.device(self.device).type == "cuda"
+            collector = make_collector("sync", make_copies, self.policy, env=env, cudagraph_policy=capture,
+                                       **kwargs)
+        collector.set_seed(cfg.seed + frames)
         return collector
 
-    def _ray_failure(self, err: Exception) -> None:
-        """Raise a Ray actor's death as :class:`RayActorDied` and its exception as an ``EnvCrashError``."""
-        from ray.exceptions import RayActorError, RayTaskError  # collector=ray: Ray is installed
-
-        if not isinstance(err, (RayActorError, RayTaskError)):
-            return
-        path, now = self.emergency_checkpoint()
-        raised = env_error_in(str(err))  # Ray may end the actor when the environment raises in it
-        if raised is not None:
-            raise EnvCrashError(self.cfg.env.name, f"{raised[0]} in a Ray collector actor", raised[1],
-                                self.state.frames, path, now) from None
-        if isinstance(err, RayActorError):
-            actors = getattr(self, "ray_actors", [])
-            worker = actors.index(err.actor_id) + 1 if err.actor_id in actors else None
-            pid = re.search(r"\bpid: (\d+)", str(err))
-            raise RayActorDied(worker, self.cfg.collector.num_workers, int(pid[1]) if pid else None, None,
-                               self.state.frames, path, now) from None
-        cause = err.cause if isinstance(getattr(err, "cause", None), BaseException) else err
-        raise EnvCrashError(self.cfg.env.name, env_call(cause) or "a Ray collector actor", cause, self.state.frames,
-                            path, now) from None
-
-    def _close_collector(self, dead_workers: bool) -> None:
-        dead = dead_workers or self.watch.dead is not None
+    def _close_collector(self) -> None:
+        dead = self.watch.dead is not None
         if dead:  # the others are killed too: the run ends on the dead one
             for proc in getattr(self.collector, "procs", ()):
                 if proc.is_alive():

@@ -4,6 +4,7 @@ Name them as ``tests.reliability.envs:<id>`` (``env.name``), so that a ``cc-trai
 imports this module, and with it the registration, before it makes the environment.
 """
 
+import multiprocessing
 import os
 
 import gymnasium as gym
@@ -11,7 +12,8 @@ import numpy as np
 
 __all__ = ["NaNRewardEnv", "UnboundedActionEnv", "NaNObservationEnv", "IntObservationEnv", "ImageObservationEnv",
            "MatrixActionEnv", "CrashingEnv", "NAN_REWARD", "UNBOUNDED_ACTION", "NAN_OBSERVATION", "INT_OBSERVATION",
-           "IMAGE_OBSERVATION", "MATRIX_ACTION", "STEP_RAISES", "RESET_RAISES"]
+           "IMAGE_OBSERVATION", "MATRIX_ACTION", "STEP_RAISES", "RESET_RAISES",
+           "ExitsInWorkerEnv", "EXITS_IN_WORKER"]
 
 NAN_REWARD = "CCNaNReward-v0"
 UNBOUNDED_ACTION = "CCUnboundedAction-v0"
@@ -21,6 +23,7 @@ IMAGE_OBSERVATION = "CCImageObservation-v0"
 MATRIX_ACTION = "CCMatrixAction-v0"
 STEP_RAISES = "CCStepRaises-v0"
 RESET_RAISES = "CCResetRaises-v0"
+EXITS_IN_WORKER = "CCExitsInWorker-v0"
 
 
 class NaNRewardEnv(gym.Env):
@@ -113,6 +116,16 @@ class CrashingEnv(NaNRewardEnv):
         return super().step(action)
 
 
+class ExitsInWorkerEnv(NaNRewardEnv):
+    """The point of :class:`NaNRewardEnv` (finite), whose making ends a collector's worker process with status 1: a
+    worker that dies while the collector starts, before it reports ready. The main process makes it as usual."""
+
+    def __init__(self, **kwargs) -> None:
+        if multiprocessing.parent_process() is not None:
+            os._exit(1)
+        super().__init__(nan_after=10**9)
+
+
 gym.register(NAN_OBSERVATION, entry_point=NaNObservationEnv, max_episode_steps=50)
 gym.register(INT_OBSERVATION, entry_point=IntObservationEnv, max_episode_steps=50)
 gym.register(IMAGE_OBSERVATION, entry_point=ImageObservationEnv, max_episode_steps=50)
@@ -121,3 +134,4 @@ gym.register(STEP_RAISES, entry_point=CrashingEnv, max_episode_steps=50, kwargs=
 gym.register(RESET_RAISES, entry_point=CrashingEnv, max_episode_steps=50, kwargs={"crash_reset": 8})
 gym.register(NAN_REWARD, entry_point=NaNRewardEnv, max_episode_steps=50)
 gym.register(UNBOUNDED_ACTION, entry_point=UnboundedActionEnv, max_episode_steps=50)
+gym.register(EXITS_IN_WORKER, entry_point=ExitsInWorkerEnv, max_episode_steps=50)

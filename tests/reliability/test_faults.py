@@ -22,7 +22,7 @@ from cc_torchrl.trainers.faults import OutputError
 from cc_torchrl.trainers.loop import train
 from tests.cli import cc_train, cc_train_cmd, cc_train_process, cli_env
 from tests.conftest import compose_config, tiny
-from tests.reliability.envs import RESET_RAISES, STEP_RAISES
+from tests.reliability.envs import EXITS_IN_WORKER, RESET_RAISES, STEP_RAISES
 
 CRASHES = [
     # raises in its 230th step; checkpoints every 100 frames: the one at 200 holds all the progress
@@ -105,6 +105,29 @@ def test_a_killed_collector_worker_is_detected_within_seconds(tmp_path, collecto
     for pid in workers:  # no worker is left behind
         status = Path(f"/proc/{pid}/status")
         assert not status.exists() or "zombie" in status.read_text().lower(), f"worker {pid} is still running"
+
+
+def test_a_worker_that_dies_while_the_collector_starts_on_resume_is_one_line_and_exit_4(tmp_path):
+    """TorchRL raises ``Worker 0 failed to initialize and closed the connection`` when a worker ends before it
+    reports ready: on a resume with collector=async, it is the dead-worker line, and the checkpoint stays intact."""
+    run = tmp_path / "run"
+    name = f"tests.reliability.envs:{EXITS_IN_WORKER}"
+    common = [f"env.name={name}", "checkpoint.every=100", "eval.episodes=0"]
+    first = cc_train(*tiny([*common, "collector.total_frames=200"], "td3"), f"hydra.run.dir={run}", cwd=tmp_path)
+    assert first.returncode == 0, first.stderr[-2000:]
+    path = run / CHECKPOINT_DIR / f"frames_{200:012d}"
+    result = cc_train_process(*tiny([*common, "collector=async", "collector.num_workers=2",
+                                     "collector.total_frames=300", "resume=true"], "td3"),
+                              f"hydra.run.dir={run}", cwd=tmp_path, timeout=180)
+    assert result.returncode == 4, result.stderr[-3000:]
+    assert "Traceback" not in result.stdout + result.stderr
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1, result.stderr[-3000:]
+    assert re.fullmatch(rf"cc-train: error: collector worker 1 of 2 \(pid \d+\) exited with status 1 after frame 200 "
+                        r"\(the out-of-memory killer, or an environment that crashed its process\); the last "
+                        rf"checkpoint, {re.escape(str(path))}, is intact\. Run again with resume=true to continue\.",
+                        lines[0]), lines[0]
+    assert intact_checkpoint(run) == (path, []) and read_state(path)["frames"] == 200
 
 
 def test_an_output_directory_that_cannot_be_created_is_one_line_and_exit_2(tmp_path):

@@ -130,3 +130,42 @@ def test_a_ray_run_resumes_from_its_checkpoint(ray, tmp_path):
     assert first["frames"] == 150 and not ray.is_initialized()
     summary = train(compose_config(tiny(["collector=ray", "resume=true", "eval.episodes=0"], "td3")), tmp_path)
     assert summary["frames"] == 300 and summary["resumed_from_frames"] == 150
+
+
+def test_the_pid_of_a_dead_ray_actor_is_read_from_the_message_ray_builds():
+    """Ray keeps a dead actor's pid in its ActorDiedError's text only: the pattern the run reads it with, against
+    the message Ray itself writes (a RayTaskError's ``pid=`` is not a dead actor's pid line)."""
+    pytest.importorskip("ray")
+    from ray._raylet import ActorID
+    from ray.core.generated.common_pb2 import ActorDiedErrorContext
+    from ray.exceptions import ActorDiedError, RayTaskError
+
+    from cc_torchrl.trainers.fault_translation import RAY_PID
+
+    died = ActorDiedError(ActorDiedErrorContext(class_name="RayCollector", actor_id=ActorID.from_random().binary(),
+                                                pid=4321, error_message="its worker process has died"))
+    assert RAY_PID.search(str(died))[1] == "4321"
+    assert RAY_PID.search(str(RayTaskError("collect", "Traceback (most recent call last):\n", RuntimeError()))) is None
+
+
+def test_an_environments_call_is_read_from_the_traceback_text_ray_sends():
+    """A Ray task's exception reaches the run with its traceback as text: env_error_in finds the environment's
+    call in the text Ray formats, for the error and for its as_instanceof_cause() copy."""
+    pytest.importorskip("ray")
+    import traceback
+
+    from ray._private.utils import format_error_message
+    from ray.exceptions import RayTaskError
+
+    from cc_torchrl.trainers.fault_translation import env_error_in
+
+    class Simulator:
+        def step(self):
+            raise RuntimeError("simulator lost")
+
+    try:
+        Simulator().step()
+    except RuntimeError as err:
+        raised = RayTaskError("collect", format_error_message(traceback.format_exc(), task_exception=True), err)
+    assert env_error_in(str(raised)) == ("step()", "RuntimeError: simulator lost")
+    assert env_error_in(str(raised.as_instanceof_cause())) == ("step()", "RuntimeError: simulator lost")
