@@ -143,8 +143,8 @@ class TanhNormalSampler(TensorDictModuleBase):
 
     The tanh is clamped to :math:`\pm(1 - r)`, with :math:`r` the resolution of the dtype
     (``1e-6`` for float32), as TanhNormal's safe tanh clamps it, and :math:`m + h\,\cdot` is
-    skipped for bounds of :math:`\pm 1`, as TanhNormal skips it. The noise is one standard
-    normal draw of ``loc``'s shape, the draw of TanhNormal's ``rsample``, and the arithmetic is
+    skipped for bounds of :math:`\pm 1`, as TanhNormal skips it. The noise is one
+    ``torch.randn_like(loc)``, the draw of TanhNormal's ``rsample``, and the arithmetic is
     TorchRL's, in its order: the same seed gives the ProbabilisticActor's actions, bit for bit.
     The draw is the one :func:`~cc_torchrl.objectives.functional.tanh_normal_rsample` makes for
     the SAC loss (one private function computes both), with the clamp. Where TanhNormal has no
@@ -285,7 +285,7 @@ class TanhNormalSampler(TensorDictModuleBase):
             mode = self.default_interaction_type
         scale = tensordict.get(self.scale_key) if mode is ExplorationType.RANDOM else None
         mid, half = (self.mid, self.half_width) if self._affine else (None, None)
-        action, _, _ = _tanh_normal_draw(loc, scale, mid, half, self._limit(loc.dtype))
+        action, _, _ = _tanh_normal_draw(loc, scale, mid, half, self._limit(loc.dtype), keep_noise=False)
         tensordict.set(self.action_key, action)
         return tensordict
 

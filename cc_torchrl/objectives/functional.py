@@ -259,7 +259,13 @@ def tanh_normal_rsample(
 
 
 def _tanh_normal_draw(
-    loc: Tensor, scale: Tensor | None, mid: Tensor | None, half: Tensor | None, limit: float | None = None
+    loc: Tensor,
+    scale: Tensor | None,
+    mid: Tensor | None,
+    half: Tensor | None,
+    limit: float | None = None,
+    *,
+    keep_noise: bool = True,
 ) -> tuple[Tensor, Tensor | None, Tensor]:
     r"""TorchRL's :class:`~torchrl.modules.TanhNormal` draw: ``(action, eps, pre)``.
 
@@ -271,13 +277,22 @@ def _tanh_normal_draw(
     TorchRL's actions bit for bit. With ``scale=None`` nothing is drawn (``eps`` is ``None``,
     ``pre`` is ``loc``): the distribution's ``deterministic_sample``. The one implementation
     of both :func:`tanh_normal_rsample` (the loss's draw, no ``limit``) and
-    :class:`~cc_torchrl.modules.TanhNormalSampler` (the acting step, with its ``limit``).
+    :class:`~cc_torchrl.modules.TanhNormalSampler` (the acting step, with its ``limit`` and
+    ``keep_noise=False``).
+
+    ``keep_noise=True`` keeps ``eps`` (the log-density reads it) and draws it in TorchRL's
+    row-major order whatever ``loc``'s layout; ``keep_noise=False`` returns ``eps=None``, draws
+    with ``torch.randn_like(loc)`` (row-major too for a contiguous ``loc`` and for a slice of
+    the network's output, as an actor writes it; a dense ``loc`` of another layout is filled
+    in its own) and scales the draw in place: two operations' cost fewer on every acting step.
     """
     if scale is None:
         eps, pre = None, loc
-    else:
+    elif keep_noise:
         eps = torch.randn_like(loc, memory_format=torch.contiguous_format)
         pre = (eps * scale).add_(loc)
+    else:
+        eps, pre = None, torch.randn_like(loc).mul_(scale).add_(loc)
     action = pre.tanh()
     if limit is not None:
         action = action.clamp(-limit, limit)
