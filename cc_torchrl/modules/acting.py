@@ -64,6 +64,14 @@ class GaussianExploration(TensorDictModuleBase):
     action against a spec nor anneals ``sigma``. The bounds, ``sigma`` and ``scale`` are
     buffers: ``.to(device)`` moves them.
 
+    What it buys, as ``python -m benchmarks.acting_step --rounds 3 --calls 1000 --collector``
+    measured it (``benchmarks/results/acting_step.md``: one HalfCheetah-v5 environment,
+    ``RANDOM``, no grad, 2 threads; the median of per-round ratios): TD3's policy costs 104.5 us a
+    call with it against 171.9 us with ``AdditiveGaussianModule`` (1.65x; the noise alone 34.5
+    against 101.9 us; 256-256 networks; 1.68x at 400-300), SD3's 142.7 against 219.9 us (1.54x;
+    1.55x at 400-300), and a TorchRL ``Collector`` runs 1.17x (TD3: 1482 against 1272 frames/s)
+    and 1.14x (SD3: 1250 against 1098) as many frames per second.
+
     Args:
         low: the lower action bound per dimension (a tensor of the action's trailing shape).
         high: the upper bound, of ``low``'s shape, above it in every dimension; either bound
@@ -153,6 +161,13 @@ class TanhNormalSampler(TensorDictModuleBase):
 
     It runs ``head`` itself, not a copy: it acts with the parameters being trained, and a
     collector that syncs the weights of its policy syncs ``head``'s.
+
+    What it buys, as ``python -m benchmarks.acting_step --rounds 3 --calls 1000 --collector``
+    measured it (``benchmarks/results/acting_step.md``: one HalfCheetah-v5 environment,
+    ``RANDOM``, no grad, 2 threads; the median of per-round ratios): SAC's policy costs 78.5 us a
+    call with it against 237.3 us with the ``ProbabilisticActor``'s TanhNormal (3.01x; the
+    sampling alone 19.9 against 178.6 us; 256-256 networks; 3.03x at 400-300), and a TorchRL
+    ``Collector`` runs 1.67x as many frames per second (1546 against 926).
 
     Args:
         head: the module writing ``loc`` and ``scale`` (``actor.module[0]`` of the actor that
@@ -334,6 +349,13 @@ class OrnsteinUhlenbeckExploration(TensorDictModuleBase):
     actions); the step count is kept for TorchRL's sake (its ``sigma`` annealing, which the
     pipeline leaves off, reads it) and there is no ``step()`` (the annealing of ``eps``). The
     bounds and the process's parameters are buffers: ``.to(device)`` moves them.
+
+    What it buys, as ``python -m benchmarks.acting_step --rounds 3 --calls 1000 --collector``
+    measured it (``benchmarks/results/acting_step.md``: one HalfCheetah-v5 environment,
+    ``RANDOM``, no grad, 2 threads; the median of per-round ratios): DDPG's policy costs 130.1 us
+    a call with it against 255.6 us with ``OrnsteinUhlenbeckProcessModule`` (1.97x; the noise
+    alone 62.2 against 187.6 us; 256-256 networks; 1.98x at 400-300), and a TorchRL
+    ``Collector`` runs 1.42x as many frames per second (1342 against 934).
 
     Args:
         low: the lower action bound per dimension (a tensor of the action's trailing shape).
