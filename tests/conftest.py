@@ -1,4 +1,10 @@
-import subprocess
+import os
+
+# one intra-op thread in every process the suite starts (its workers, the collectors' workers, cc-train):
+# the suite runs in a process per core, and OpenMP threads that spin beside another busy process slow both
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import subprocess  # noqa: E402 (after the thread count, which torch reads when imported)
 import sys
 from pathlib import Path
 

@@ -58,14 +58,14 @@ def test_bad_override_fails_without_running(tmp_path, override):
 
 
 @pytest.mark.parametrize("collector", [
-    ["collector=multi_sync"],
-    ["collector=async", "collector.num_envs=2", "collector.vectorization=async"],
+    ["collector=multi_sync", "collector.num_workers=2"],
+    ["collector=async", "collector.num_workers=1", "collector.num_envs=2", "collector.vectorization=async"],
 ], ids=["multi_sync", "async-vector"])
 def test_worker_collectors_and_a_clean_console(tmp_path, collector):
-    """HalfCheetah in two worker processes: the console (not a terminal here) holds plain lines, none of
-    the dependencies' chatter, and ends with the result."""
+    """HalfCheetah in worker processes (two; one that steps two copies in processes of their own): the console
+    (not a terminal here) holds plain lines, none of the dependencies' chatter, and ends with the result."""
     run_dir = tmp_path / "run"
-    result = cc_train_process(*tiny([*collector, "collector.num_workers=2", "collector.total_frames=200",
+    result = cc_train_process(*tiny([*collector, "collector.total_frames=200",
                                      "env=halfcheetah"], "td3"), f"hydra.run.dir={run_dir}", cwd=tmp_path, check=True)
     assert json.loads((run_dir / "summary.json").read_text())["frames"] == 200
     console = result.stdout + result.stderr
