@@ -43,7 +43,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from cc_torchrl.configs import register_configs
-from cc_torchrl.configs.schema import ConfigError
+from cc_torchrl.configs.errors import ConfigError
 # the exit status per outcome, defined once (its table is also in --help and the docs)
 from cc_torchrl.exits import (EXIT_ENV_CRASH, EXIT_NON_FINITE, EXIT_OUTPUT, EXIT_SIGINT, EXIT_USER_ERROR,
                               exit_statuses_text)

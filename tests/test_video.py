@@ -38,7 +38,8 @@ def test_a_video_is_written_whole_or_not_at_all(tmp_path):
 def test_eval_video_with_a_logger_that_cannot_take_videos_is_refused_before_any_work(tmp_path, monkeypatch):
     import sys
 
-    from cc_torchrl.trainers.loop import ConfigError, train
+    from cc_torchrl.configs import ConfigError
+    from cc_torchrl.trainers.loop import train
     from tests.conftest import compose_config, tiny
 
     monkeypatch.setitem(sys.modules, "moviepy", None)  # a machine without moviepy

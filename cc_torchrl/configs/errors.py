@@ -1,4 +1,6 @@
-"""The one error a configuration raises."""
+"""The one error a configuration raises, defined here once: below every module that raises it (the ranges, the
+device check, validation, the resume checks, the pipeline) and importing nothing. The package imports it from
+here; its public name is :class:`cc_torchrl.configs.ConfigError`."""
 
 from __future__ import annotations
 

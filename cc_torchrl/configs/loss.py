@@ -1,4 +1,9 @@
-"""The keys every loss config shares; each algorithm's own schema extends it (:mod:`cc_torchrl.algorithms`)."""
+"""The keys every loss config shares: the base each algorithm's own schema extends (:mod:`cc_torchrl.algorithms`).
+
+Below the algorithms, beside :mod:`~cc_torchrl.configs.ranges`: an algorithm's file imports its base from here,
+and this module imports no algorithm (the registered names are read when a value is checked), so the algorithms
+and the schemas import each other in one direction only.
+"""
 
 from __future__ import annotations
 
@@ -11,18 +16,11 @@ from cc_torchrl.configs.ranges import COUNT, NON_NEGATIVE, OneOf, Range, importe
 __all__ = ["LossConfig"]
 
 
-def registered_names() -> tuple[str, ...]:
-    """The ``loss.name`` values: the algorithms registered now."""
-    from cc_torchrl.algorithms import ALGORITHMS
-
-    return tuple(ALGORITHMS)
-
-
 @dataclass
 class LossConfig:
     """Keys shared by every loss."""
 
-    name: str = ranged(MISSING, OneOf(registered_names))  #: which loss: ddpg | td3 | sac | sd3 (or a registered one)
+    name: str = ranged(MISSING, OneOf(imported("cc_torchrl.algorithms:ALGORITHMS")))  #: which loss: ddpg | td3 | sac | sd3 (or a registered one)
     gamma: float = ranged(0.99, Range(0, 1, high_open=True))  #: discount factor, in [0, 1)
     #: critic distance: l2 | l1 | smooth_l1
     loss_function: str = ranged("l2", OneOf(imported("cc_torchrl.objectives.common:LOSS_FUNCTIONS")))

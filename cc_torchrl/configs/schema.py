@@ -20,15 +20,13 @@ papers; the pipeline converts them to action units once, when it builds the loss
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Optional
 
 from omegaconf import MISSING
 
-from cc_torchrl.algorithms import RegistryView
 from cc_torchrl.configs.devices import device_problem
-from cc_torchrl.configs.errors import ConfigError  # noqa: F401 (importable from here, as before)
 from cc_torchrl.configs.loss import LossConfig
 from cc_torchrl.configs.ranges import (COUNT, FRACTION, MAX_SEED, NON_NEGATIVE, POSITIVE, Check, OneOf, Range,
                                       imported, ranged)
@@ -193,9 +191,30 @@ class TrainConfig:
     resume: bool = False  #: continue from the latest checkpoint in the run directory
 
 
+class _RegisteredLossSchemas(Mapping):
+    """``loss.name -> schema`` of every registered algorithm, read from the registry when it is used (it grows
+    with the registry): the algorithms' schemas extend :class:`~cc_torchrl.configs.loss.LossConfig`, so this
+    module imports none of them."""
+
+    @staticmethod
+    def _registry() -> Mapping[str, type]:
+        from cc_torchrl.algorithms import RegistryView
+
+        return RegistryView("config")
+
+    def __getitem__(self, name: str) -> type:
+        return self._registry()[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._registry())
+
+    def __len__(self) -> int:
+        return len(self._registry())
+
+
 #: ``group -> {option schema name -> dataclass}``; every option is stored as ``base_<name>``.
 GROUP_SCHEMAS: dict[str, Mapping[str, type]] = {
-    "loss": RegistryView("config"),  # the algorithms' loss schemas, read from the registry
+    "loss": _RegisteredLossSchemas(),  # the algorithms' loss schemas, read from the registry
     "env": {"env": EnvConfig},
     "network": {"network": NetworkConfig},
     "replay": {"replay": ReplayConfig},

@@ -13,7 +13,6 @@ from typing import Any
 
 from omegaconf import DictConfig, OmegaConf
 
-from cc_torchrl.algorithms import ALGORITHMS
 from cc_torchrl.configs.devices import resolve_device
 from cc_torchrl.configs.errors import ConfigError
 from cc_torchrl.configs.schema import GROUP_SCHEMAS, TrainConfig
@@ -133,6 +132,8 @@ def _consistency(cfg: DictConfig) -> str | None:
             + f"; n-step windows stay within a batch); expected at most {steps}",
         ),
     ]
+    from cc_torchrl.algorithms import ALGORITHMS  # the registry, read when a config is checked
+
     if cfg.loss.name in ALGORITHMS:
         rules += ALGORITHMS[cfg.loss.name].rules(cfg)  # what holds for this algorithm only
     return next((message for broken, message in rules if broken), None)
@@ -184,6 +185,8 @@ def check_with_env(cfg: DictConfig, env) -> None:
     Raises:
         ConfigError: one line naming the key, the value and what was expected.
     """
+    from cc_torchrl.algorithms import ALGORITHMS
+
     spec = ALGORITHMS.get(cfg.loss.name)
     for broken, message in spec.env_rules(cfg, env) if spec is not None else []:
         if broken:

@@ -12,7 +12,6 @@ _EXPORTS = {
     "UpdateStep": "cc_torchrl.trainers.update",
     "NonFiniteError": "cc_torchrl.trainers.update",
     "train": "cc_torchrl.trainers.loop",
-    "ConfigError": "cc_torchrl.trainers.loop",
     "TrainingInterrupted": "cc_torchrl.trainers.loop",
     "evaluate": "cc_torchrl.trainers.evaluation",
     "HealthMonitor": "cc_torchrl.trainers.health",

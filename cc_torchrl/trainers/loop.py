@@ -63,7 +63,7 @@ from cc_torchrl.trainers.run_state import RunState
 from cc_torchrl.trainers.signals import StopSignals, TrainingInterrupted, hold_stop_signals
 from cc_torchrl.trainers.update import NonFiniteError, UpdateStep
 
-__all__ = ["ConfigError", "TrainingInterrupted", "Run", "train", "resolve_device", "total_frames_of",
+__all__ = ["TrainingInterrupted", "Run", "train", "resolve_device", "total_frames_of",
            "reads_episode_starts"]
 
 log = logging.getLogger("cc_torchrl")

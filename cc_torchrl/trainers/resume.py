@@ -8,7 +8,7 @@ from pathlib import Path
 from omegaconf import DictConfig, OmegaConf
 
 from cc_torchrl._dotted import flatten
-from cc_torchrl.configs.schema import ConfigError
+from cc_torchrl.configs.errors import ConfigError
 from cc_torchrl.trainers.checkpoint import CHECKPOINT_DIR, CheckpointDamaged, intact_checkpoint, read_state
 
 __all__ = ["resume_point", "check_resume", "check_frames_left", "resumed_config", "is_free", "RESUME_FREE"]

@@ -50,3 +50,14 @@ def test_help_lists_the_groups_and_the_composed_config():
     assert "schema" not in out and "hydra/" not in out, "only the groups a user picks options from"
     assert "  name: td3\n" in out and "  policy_noise: 0.2\n" in out, "the config that the overrides compose"
     assert out.startswith("cc-train: off-policy continuous control") and "Use --hydra-help" in out
+
+
+def test_the_configs_import_no_algorithm_and_config_error_has_one_home():
+    """The schemas read the loss group from the registry when it is used: importing the configs imports no
+    algorithm (the algorithms import their base, cc_torchrl.configs.loss, from below them), and ConfigError is
+    defined in cc_torchrl.configs.errors and public as cc_torchrl.configs.ConfigError only."""
+    code = ("import sys, cc_torchrl.configs as c, cc_torchrl.configs.errors as e, cc_torchrl.configs.schema as s\n"
+            "print(sorted(m for m in sys.modules if m.startswith('cc_torchrl.algorithms')), "
+            "c.ConfigError is e.ConfigError, hasattr(s, 'ConfigError'), list(c.GROUP_SCHEMAS['loss']))")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.stdout.strip() == "[] True False ['ddpg', 'td3', 'sac', 'sd3']", result.stderr[-2000:]

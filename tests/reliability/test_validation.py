@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 import torch
 
-from cc_torchrl.configs import GROUP_SCHEMAS, HealthConfig, TrainConfig
+from cc_torchrl.configs import GROUP_SCHEMAS, ConfigError, HealthConfig, TrainConfig
 from cc_torchrl.configs.devices import resolve_device
-from cc_torchrl.configs.schema import CheckpointConfig, ConfigError, EvalConfig
+from cc_torchrl.configs.schema import CheckpointConfig, EvalConfig
 from cc_torchrl.algorithms.sac import max_entropy
 from cc_torchrl.configs.validation import _checks, check_with_env, validate
 from cc_torchrl.envs import EnvError, check_env, make_env

@@ -7,7 +7,8 @@ import math
 import pytest
 import torch
 
-from cc_torchrl.trainers.loop import ConfigError, train
+from cc_torchrl.configs import ConfigError
+from cc_torchrl.trainers.loop import train
 from tests.conftest import compose_config, tiny
 
 SUMMARY_KEYS = {"frames", "wall_time_s", "fps", "eval_return_mean", "eval_return_std", "best_eval_return",
