@@ -153,7 +153,7 @@ class DDPGLoss(ActorCriticLoss):
             next_action = self.actor_engine.act(next_td, self._prepared("target_actor"))
             next_value = self.critic_engine.q(next_td, self._prepared("target_critic"), action=next_action)[0]
             target = self._bellman_target(tensordict, next_value)
-        pred = self.critic_engine.q(tensordict, self._prepared("critic"), detach=True)
+        pred = self.critic_engine.q(tensordict, self._prepared("critic"), detach_inputs=True)
         loss, td_error, squared = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(

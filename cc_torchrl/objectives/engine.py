@@ -391,7 +391,7 @@ class CriticEnsemble:
         action: Tensor | None = None,
         leading: int = 0,
         paired: bool = False,
-        detach: bool = False,
+        detach_inputs: bool = False,
     ) -> Tensor:
         """Q values of every critic, ``[E, *batch]`` (``E = 1`` for an unstacked critic).
 
@@ -400,8 +400,8 @@ class CriticEnsemble:
         With ``action``, the critics score it in place of the batch's action: it may carry
         ``leading`` dimensions in front of the batch and extra ones between the batch and the
         action dimension (SD3's candidates); the other inputs are broadcast to it. With
-        ``detach``, the inputs are cut from any graph they carry (the critic loss trains the
-        critics only, even when the batch's action came from the actor).
+        ``detach_inputs``, the inputs (not the Q values) are cut from any graph they carry: the
+        critic loss trains the critics only, even when the batch's action came from the actor.
         """
         if self.fast:
             if action is not None and not paired and self.stacked and self.reads_action:
@@ -409,9 +409,9 @@ class CriticEnsemble:
                 if extra > 0:  # SD3's candidates: many actions per state
                     return self._q_per_state(tensordict, action, params, leading, extra)
             x = self._input(tensordict, action, leading)
-            return self._q_raw(x.detach() if detach else x, params, paired=paired)
+            return self._q_raw(x.detach() if detach_inputs else x, params, paired=paired)
         td = self._inputs(tensordict, action, leading)
-        if detach:
+        if detach_inputs:
             td = td.detach()
         if not self.stacked:
             return self._module_member(td, params).unsqueeze(0)

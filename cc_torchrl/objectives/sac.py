@@ -357,7 +357,7 @@ class SACLoss(ActorCriticLoss):
             next_q = self.critic_engine.q(next_td, self._prepared("target_critic"), action=next_action)
             next_value = F.sac_soft_value(next_q.amin(0), next_log_prob, self.alpha)
             target = self._bellman_target(tensordict, next_value)
-        pred = self.critic_engine.q(tensordict, self._prepared("critic"), detach=True)
+        pred = self.critic_engine.q(tensordict, self._prepared("critic"), detach_inputs=True)
         loss, td_error, _ = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(td_error=td_error, target_value=target, next_state_value=next_value)

@@ -262,7 +262,8 @@ class SD3Loss(ActorCriticLoss):
             weights = F.softmax_weights(q, self.beta, log_density)
             next_value = (weights * q).sum(-1)  # [P, *B]
             target = self._bellman_target(tensordict, next_value)
-        pred = self.critic_engine.q(tensordict, self._pair_params("critic", pair), detach=True)  # critic i on (s, a): [P, *B]
+        # critic i on (s, a): [P, *B]
+        pred = self.critic_engine.q(tensordict, self._pair_params("critic", pair), detach_inputs=True)
         loss, td_error, squared = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(

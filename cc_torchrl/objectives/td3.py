@@ -180,7 +180,7 @@ class TD3Loss(ActorCriticLoss):
             next_q = self.critic_engine.q(next_td, self._prepared("target_critic"), action=next_action)
             next_value = next_q.amin(0)
             target = self._bellman_target(tensordict, next_value)
-        pred = self.critic_engine.q(tensordict, self._prepared("critic"), detach=True)
+        pred = self.critic_engine.q(tensordict, self._prepared("critic"), detach_inputs=True)
         loss, td_error, squared = self._critic_loss(tensordict, pred, target)
         metadata = self._critic_diagnostics(pred, target, td_error)
         metadata.update(td_error=squared, pred_value=pred.detach(), target_value=target, next_state_value=next_value)
