@@ -12,6 +12,7 @@ from tensordict import TensorDict
 
 from cc_torchrl.configs import ConfigError, validate
 from cc_torchrl.data import make_collector
+from cc_torchrl.trainers.checkpoint import latest_checkpoint, read_state
 from cc_torchrl.trainers.faults import EnvCrashError
 from tests.conftest import compose_config, tiny
 
@@ -71,9 +72,10 @@ def ray():
         pytest.fail("the run left its Ray instance running")
 
 
-def test_ray_collector_trains_and_its_actors_get_the_pushed_weights(ray, tmp_path, monkeypatch):
+def test_ray_collector_trains_its_actors_get_the_pushed_weights_and_the_run_resumes(ray, tmp_path, monkeypatch):
     """A tiny run with one Ray actor: it reaches its budget, the first push of the learner's weights is
-    what the actor holds before its next batch, and the run stops the Ray instance it started."""
+    what the actor holds before its next batch, and the run stops the Ray instance it started. Continued
+    with resume=true to a larger budget, the run's frames and updates go on from its checkpoint."""
     import cc_torchrl.trainers.loop as loop
 
     seen = {}
@@ -105,6 +107,14 @@ def test_ray_collector_trains_and_its_actors_get_the_pushed_weights(ray, tmp_pat
     torch.testing.assert_close(seen["remote"].to_dict(), seen["pushed"].to_dict())
     assert not ray.is_initialized()
 
+    monkeypatch.undo()
+    summary = loop.train(compose_config(tiny(["collector=ray", "collector.num_workers=1", "collector.sync_every=20",
+                                              "eval.episodes=0", "collector.total_frames=450", "resume=true"], "td3")),
+                         tmp_path)
+    assert summary["frames"] == 450 and summary["resumed_from_frames"] == 300
+    assert read_state(latest_checkpoint(tmp_path))["update"]["num_updates"] == 350  # 200, then 50 per batch
+    assert not ray.is_initialized()
+
 
 def test_an_environment_that_raises_in_a_ray_actor_is_named_in_one_line(ray, tmp_path):
     import tests.reliability.envs as envs
@@ -119,17 +129,6 @@ def test_an_environment_that_raises_in_a_ray_actor_is_named_in_one_line(ray, tmp
     assert "(RuntimeError: simulator lost at step 230)" in message, message
     assert "\n" not in message
     assert not ray.is_initialized()
-
-
-def test_a_ray_run_resumes_from_its_checkpoint(ray, tmp_path):
-    """Stopped at 150 frames, continued with resume=true to 300: the run's frames and updates go on."""
-    from cc_torchrl.trainers.loop import train
-
-    first = train(compose_config(tiny(["collector=ray", "collector.total_frames=150", "eval.episodes=0"], "td3")),
-                  tmp_path)
-    assert first["frames"] == 150 and not ray.is_initialized()
-    summary = train(compose_config(tiny(["collector=ray", "resume=true", "eval.episodes=0"], "td3")), tmp_path)
-    assert summary["frames"] == 300 and summary["resumed_from_frames"] == 150
 
 
 def test_the_pid_of_a_dead_ray_actor_is_read_from_the_message_ray_builds():
