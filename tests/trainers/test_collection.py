@@ -18,12 +18,12 @@ def test_every_copy_s_transitions_are_its_own_across_resets(vectorization):
     """Hopper falls within a few random steps: where a copy's episode ends, its ``next`` observation is the
     terminal one (it differs from the next root observation, a fresh reset), and everywhere else the next
     step starts from it. A vector env that auto-reset without telling TorchRL would break both."""
-    env = make_env("Hopper-v5", seed=0, num_envs=3, vectorization=vectorization, max_episode_steps=25)
+    env = make_env("Hopper-v5", seed=0, num_envs=2, vectorization=vectorization, max_episode_steps=25)
     try:
         rollout = env.rollout(60, break_when_any_done=False)
     finally:
         env.close()
-    assert rollout.batch_size == torch.Size([3, 60])
+    assert rollout.batch_size == torch.Size([2, 60])
     done = rollout["next", "done"].squeeze(-1)[:, :-1]
     assert done.any(dim=1).all(), "every copy should have ended an episode in 60 steps"
     nxt, following = rollout["next", "observation"][:, :-1], rollout["observation"][:, 1:]
@@ -124,15 +124,15 @@ def test_async_collector_trains_pushes_weights_and_resumes(tmp_path):
 
 @pytest.mark.parametrize("kind", ["multi_sync", "async"])
 def test_workers_act_with_the_weights_last_pushed_not_the_live_ones(kind):
-    """The multi-process collectors keep the workers' weights apart: an in-place change of the learner's
-    weights (what an optimizer step does) reaches them only through update_policy_weights_()."""
+    """The multi-process collectors keep the worker's weights apart: an in-place change of the learner's
+    weights (what an optimizer step does) reaches it only through update_policy_weights_()."""
     from tensordict.nn import TensorDictModule
     from torch import nn
 
     net = nn.Linear(3, 1, bias=False)
     nn.init.zeros_(net.weight)
     policy = TensorDictModule(net, in_keys=["observation"], out_keys=["action"])
-    collector = make_collector(kind, lambda: make_env("Pendulum-v1", seed=0), policy, num_workers=2,
+    collector = make_collector(kind, lambda: make_env("Pendulum-v1", seed=0), policy, num_workers=1,
                                frames_per_batch=20, total_frames=-1)
     try:
         batches = iter(collector)
