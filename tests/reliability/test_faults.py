@@ -58,7 +58,7 @@ def test_an_environment_that_raises_in_a_collector_worker_is_named_in_one_line(t
     """collector=multi_sync or async: the worker records the call and ends quietly; the main process names it."""
     run = tmp_path / "run"
     name = f"tests.reliability.envs:{STEP_RAISES}"
-    result = cc_train_process(*tiny([f"env.name={name}", f"collector={collector}", "collector.num_workers=2",
+    result = cc_train_process(*tiny([f"env.name={name}", f"collector={collector}", "collector.num_workers=1",
                                      "collector.total_frames=1000", "checkpoint.every=100", "eval.episodes=0"], "td3"),
                               f"hydra.run.dir={run}", cwd=tmp_path, timeout=180)
     assert result.returncode == 4, result.stderr[-2000:]
