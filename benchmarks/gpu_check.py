@@ -6,7 +6,7 @@ seconds of wall time (default 450: well inside 8 minutes):
 1. the device's facts: name, compute capability, memory and multiprocessors as torch sees them,
    torch's CUDA and cuDNN versions, and ``nvidia-smi``'s driver version and output where it is
    installed (at most 60 s);
-2. the captures themselves: ``python -m pytest tests/trainers/test_cudagraphs.py -k on_cuda``
+2. the captures themselves: ``python -m pytest tests/trainers/test_cudagraphs.py -k on_cuda -n0``
    (captured DDPG and TD3 steps equal to the checked ones, a replayed NaN step skipped, cc-train
    with ``cudagraphs=true``; at most 120 s);
 3. ``benchmarks.gpu_throughput``'s runs: SAC and TD3 on HalfCheetah-v5 in its four modes, the
@@ -51,7 +51,7 @@ from benchmarks.gpu_throughput import MODES, PUBLISHED_H100
 
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "results"
-TESTS = ["tests/trainers/test_cudagraphs.py", "-k", "on_cuda"]
+TESTS = ["tests/trainers/test_cudagraphs.py", "-k", "on_cuda", "-n0"]  # -n0: in this process, no test workers
 
 #: the runs' order: the published comparisons first, so that a budget cut short loses the others
 ORDER = ["eager", "compile+cudagraphs", "cudagraphs", "compile"]
