@@ -46,10 +46,10 @@ hydra:
   callbacks:
     # refuses an output directory that cannot be written, in one line, before Hydra writes to it
     output_dir_check:
-      _target_: cc_torchrl.train.OutputDirCheck
+      _target_: cc_torchrl.run_records.OutputDirCheck
     # on resume=true, what the run's .hydra/ held before Hydra wrote over it (the run keeps its own config)
     resume_record:
-      _target_: cc_torchrl.train.ResumeRecord
+      _target_: cc_torchrl.run_records.ResumeRecord
     # every job of a sweep runs; the failed ones are listed at the end, with exit status and directory
     sweep_report:
-      _target_: cc_torchrl.train.SweepReport
+      _target_: cc_torchrl.run_records.SweepReport

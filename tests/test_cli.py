@@ -118,7 +118,7 @@ COMPOSE_ERRORS = [
 def test_compose_errors_are_one_line(override, message):
     from hydra.core.override_parser.overrides_parser import OverridesParser
 
-    from cc_torchrl.train import compose_error
+    from cc_torchrl.compose_errors import compose_error
     from tests.conftest import compose_config
 
     with pytest.raises(Exception) as caught:  # noqa: B017 - whatever Hydra raises, cc-train words it
@@ -211,3 +211,26 @@ def test_a_local_environment_module_with_the_cc_train_script(tmp_path):
                          cwd=tmp_path, env={"PYTHONPATH": None})
     assert result.returncode == 0, result.stderr[-3000:]
     assert json.loads((run / "summary.json").read_text())["env"] == "mymod:MyEnv-v0"
+
+
+def test_each_cc_train_command_keeps_its_records_on_its_own_invocation(monkeypatch):
+    """main() makes one Invocation current while it runs (the callbacks and the task function read it) and
+    leaves none behind: a second command in the same process starts from empty resume and sweep records."""
+    from cc_torchrl import train
+    from cc_torchrl.run_records import Invocation
+
+    seen = []
+
+    def task():
+        invocation = Invocation.current()
+        assert invocation.previous == {} and invocation.sweep_jobs is None, "an earlier command's records"
+        invocation.previous["config.yaml"], invocation.sweep_jobs = "seed: 0\n", Path("nowhere")
+        seen.append(invocation)
+
+    monkeypatch.setattr(train, "run", task)
+    monkeypatch.setattr(sys, "argv", ["cc-train"])
+    monkeypatch.setenv("CC_TRAIN_FULL_ERROR", "0")  # main() sets it for the processes it starts
+    train.main()
+    train.main()
+    assert len(seen) == 2 and seen[0] is not seen[1]
+    assert Invocation._current is None
