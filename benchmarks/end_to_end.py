@@ -146,9 +146,9 @@ def _our_updates(algo: str, frames: int = 10_000):
     env = make_env(cfg.env.name, seed=0)
     spec = spec_named(algo)
     loss = build_loss(cfg.loss, cfg.network, env, env_name=cfg.env.name)
-    step = UpdateStep(loss, build_optimizers(loss, cfg.optim, spec=spec),
-                      build_target_updater(loss, cfg.target_updater, spec=spec),
-                      policy_delay=cfg.loss.policy_delay, max_grad_norm=cfg.optim.max_grad_norm, spec=spec)
+    step = UpdateStep(loss, build_optimizers(loss, cfg.optim, algorithm=spec),
+                      build_target_updater(loss, cfg.target_updater, algorithm=spec),
+                      policy_delay=cfg.loss.policy_delay, max_grad_norm=cfg.optim.max_grad_norm, algorithm=spec)
     buffer = make_replay_buffer("uniform", size=frames, batch_size=256, seed=0)
     data = env.rollout(frames, break_when_any_done=False)
     buffer.extend(data.select(*loss.in_keys, ("next", "done"), ("next", "truncated"), strict=False))

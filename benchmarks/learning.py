@@ -209,7 +209,7 @@ def plot(results: list[dict], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from cc_torchrl.report import CONFIDENCE, Group, Run, draw_groups
+    from cc_torchrl.report import CONFIDENCE, Group, ReportedRun, draw_groups
 
     envs = sorted({r["env"] for r in results})
     cols = min(len(envs), 2)
@@ -223,7 +223,7 @@ def plot(results: list[dict], path: Path) -> None:
             sb3 = r.get("impl") == "sb3"
             label = " ".join(x for x in (r["loss"], r.get("tag", ""), "(SB3)" if sb3 else "") if x)
             group, _ = groups.setdefault(label, (Group({"setting": label}), sb3))
-            group.runs.append(Run(Path(label), {}, r, tuple(map(tuple, r["curve"]))))
+            group.runs.append(ReportedRun(Path(label), {}, r, tuple(map(tuple, r["curve"]))))
         draw_groups(ax, [g for g, _ in groups.values()], labels=list(groups),
                     styles=["--" if sb3 else "-" for _, sb3 in groups.values()])
         ax.set_title(f"{env}: mean over seeds, shaded {CONFIDENCE:.0%} bootstrap CI", fontsize=10)

@@ -353,7 +353,7 @@ def load_agent(run_dir: str | Path, checkpoint: str | Path = "last", *, device: 
     try:
         loss = build_loss(cfg.loss, cfg.network, env, env_name=cfg.env.name)
         loss.load_state_dict(state["loss"])
-        policy = build_policy(loss.to(device), cfg.loss, env, spec=spec_named(cfg.loss.name))
+        policy = build_policy(loss.to(device), cfg.loss, env, algorithm=spec_named(cfg.loss.name))
     except (RuntimeError, KeyError, TypeError, ValueError) as err:
         raise AgentError(f"checkpoint={str(checkpoint)!r} ({path}) does not fit the networks its config builds "
                          f"({type(err).__name__}: {_one_line(err)[:200]}); expected a checkpoint cc-train "

@@ -52,8 +52,8 @@ from pathlib import Path
 
 from cc_torchrl._dotted import flatten
 
-__all__ = ["ReportError", "UnfinishedRun", "Run", "Group", "find_runs", "load_run", "group_runs", "markdown_report",
-           "draw_groups", "plot_groups", "main"]
+__all__ = ["ReportError", "UnfinishedRun", "ReportedRun", "Group", "find_runs", "load_run", "group_runs",
+           "markdown_report", "draw_groups", "plot_groups", "main"]
 
 #: confidence level of the bootstrap intervals
 CONFIDENCE = 0.95
@@ -84,7 +84,7 @@ class UnfinishedRun(ReportError):
 
 
 @dataclass(frozen=True)
-class Run:
+class ReportedRun:
     """One finished ``cc-train`` run, as read from its directory by :func:`load_run`.
 
     Attributes:
@@ -121,7 +121,7 @@ class Group:
     """
 
     values: dict
-    runs: list[Run] = field(default_factory=list)
+    runs: list[ReportedRun] = field(default_factory=list)
 
     @property
     def seeds(self) -> list[int]:
@@ -274,7 +274,7 @@ def _read_curve(path: Path) -> list[tuple[int, float]]:
     return sorted(points.items())
 
 
-def load_run(path: str | Path) -> Run:
+def load_run(path: str | Path) -> ReportedRun:
     """Read one run directory: its summary, its resolved config, its evaluation curve.
 
     Raises:
@@ -297,7 +297,7 @@ def load_run(path: str | Path) -> Run:
         summary = {**summary, "best_eval_return": max([final, *(r for _, r in curve)])}
     if not curve:
         curve = [(summary["frames"], final)]
-    return Run(path, config, summary, tuple(curve))
+    return ReportedRun(path, config, summary, tuple(curve))
 
 
 # -- grouping --------------------------------------------------------------------------------
@@ -307,11 +307,11 @@ def _canon(value) -> str:
     return "\x00absent" if value is _ABSENT else json.dumps(value, sort_keys=True)
 
 
-def _relevant(run: Run) -> dict:
+def _relevant(run: ReportedRun) -> dict:
     return {k: v for k, v in run.config.items() if k not in IGNORED_KEYS and not k.startswith("hydra.")}
 
 
-def group_runs(runs: Sequence[Run]) -> tuple[list[str], list[Group]]:
+def group_runs(runs: Sequence[ReportedRun]) -> tuple[list[str], list[Group]]:
     """Group ``runs`` by every config key but the seed; name the keys that tell groups apart.
 
     Returns:
@@ -321,7 +321,7 @@ def group_runs(runs: Sequence[Run]) -> tuple[list[str], list[Group]]:
     Example:
         >>> from pathlib import Path
         >>> def run(seed, **config):
-        ...     return Run(Path(f"r{seed}"), {"seed": seed, **config}, {"seed": seed}, ())
+        ...     return ReportedRun(Path(f"r{seed}"), {"seed": seed, **config}, {"seed": seed}, ())
         >>> keys, groups = group_runs([
         ...     run(0, **{"loss.name": "td3", "loss.policy_delay": 2, "optim.lr": 3e-4}),
         ...     run(1, **{"loss.name": "td3", "loss.policy_delay": 2, "optim.lr": 3e-4}),
@@ -579,7 +579,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if not runs:
             raise ReportError(f"nothing to report: {_plural(len(skipped), 'run')} found, all skipped (above); "
                               "expected at least one finished run with evaluations.")
-        envs: dict[str, list[Run]] = {}
+        envs: dict[str, list[ReportedRun]] = {}
         for run in runs:
             envs.setdefault(run.env, []).append(run)
         if len(envs) > 1 and not args.force:

@@ -22,7 +22,7 @@ by the overrides given now where a resume may change them (:data:`~cc_torchrl.tr
 the run's first command line stays in ``.hydra/run_overrides.yaml``, and every resume's overrides
 are added to ``.hydra/resume_history.yaml``.
 
-This module is the entry point (:func:`main`, the Hydra task function :func:`run`, ``--help``);
+This module is the entry point (:func:`main`, the Hydra task function :func:`train_task`, ``--help``);
 :mod:`cc_torchrl.compose_errors` words Hydra's and OmegaConf's errors in one line, and
 :mod:`cc_torchrl.run_records` keeps the runs' and sweeps' records (the callbacks ``conf/config.yaml`` names).
 """
@@ -47,7 +47,7 @@ from cc_torchrl.exits import (EXIT_ENV_CRASH, EXIT_NON_FINITE, EXIT_OUTPUT, EXIT
                               exit_statuses_text)
 from cc_torchrl.run_records import Invocation, JobFailed, RunRecord, report_line
 
-__all__ = ["main", "run", "help_text"]
+__all__ = ["main", "train_task", "help_text"]
 
 log = logging.getLogger("cc_torchrl")
 
@@ -67,7 +67,7 @@ def _full_error() -> bool:
 
 
 @hydra.main(version_base="1.3", config_path="pkg://cc_torchrl.conf", config_name="config")
-def run(cfg: DictConfig) -> float:
+def train_task(cfg: DictConfig) -> float:
     """Train one configuration (one job of a sweep); returns the final evaluation return (for sweepers)."""
     import signal
 
@@ -182,7 +182,7 @@ def _command(invocation: Invocation) -> None:
 
     try:
         with StopSignals():  # before the pipeline is imported: a signal from here on stops the run, not the process
-            run()
+            train_task()
         # a sweeper that tolerates failed trials (Optuna's max_failure_rate) returns
         code = invocation.sweep_outcome()
         if code is not None:

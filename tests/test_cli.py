@@ -227,7 +227,7 @@ def test_each_cc_train_command_keeps_its_records_on_its_own_invocation(monkeypat
         invocation.previous["config.yaml"], invocation.sweep_jobs = "seed: 0\n", Path("nowhere")
         seen.append(invocation)
 
-    monkeypatch.setattr(train, "run", task)
+    monkeypatch.setattr(train, "train_task", task)
     monkeypatch.setattr(sys, "argv", ["cc-train"])
     monkeypatch.setenv("CC_TRAIN_FULL_ERROR", "0")  # main() sets it for the processes it starts
     train.main()

@@ -10,7 +10,7 @@ import pytest
 import yaml
 from matplotlib.image import imread
 
-from cc_torchrl.report import Run, group_runs, load_run, main
+from cc_torchrl.report import ReportedRun, group_runs, load_run, main
 from tests.cli import cc_train, python_m
 from tests.conftest import TINY
 
@@ -197,7 +197,7 @@ def test_mixed_environments_with_force(tmp_path, capsys):
 
 def test_run_without_csv_log_uses_its_final_point(tmp_path):
     run = load_run(fake_run(tmp_path / "r", 0, final=-80.0, curve=[]))
-    assert isinstance(run, Run) and run.curve == ((3000, -80.0),)
+    assert isinstance(run, ReportedRun) and run.curve == ((3000, -80.0),)
 
 
 # -- bad input: one line on stderr, exit 2, nothing written ----------------------------------

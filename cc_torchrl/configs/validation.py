@@ -187,7 +187,7 @@ def check_with_env(cfg: DictConfig, env) -> None:
     """
     from cc_torchrl.algorithms import ALGORITHMS
 
-    spec = ALGORITHMS.get(cfg.loss.name)
-    for broken, message in spec.env_rules(cfg, env) if spec is not None else []:
+    algorithm = ALGORITHMS.get(cfg.loss.name)
+    for broken, message in algorithm.env_rules(cfg, env) if algorithm is not None else []:
         if broken:
             raise ConfigError(message + ".")

@@ -56,39 +56,40 @@ def build_loss(loss_cfg, network_cfg, env, *, env_name: str | None = None) -> Ac
     """
     cfg = _as_dict(loss_cfg)
     net = _as_dict(network_cfg)
-    spec = spec_named(cfg["name"])
+    algorithm = spec_named(cfg["name"])
     action_spec = env.action_spec
     obs_dim, act_dim = observation_dim(env), action_spec.shape[-1]
     hidden = {"hidden_sizes": list(net["hidden_sizes"]), "activation": net["activation"]}
-    actor = spec.make_actor(obs_dim, action_spec, **hidden)
+    actor = algorithm.make_actor(obs_dim, action_spec, **hidden)
     critic = make_qvalue(obs_dim, act_dim, **hidden)
 
-    kwargs = {k: v for k, v in cfg.items() if k not in PIPELINE_LOSS_KEYS | spec.pipeline_keys}
+    kwargs = {k: v for k, v in cfg.items() if k not in PIPELINE_LOSS_KEYS | algorithm.pipeline_keys}
     scale = action_scale(env)
-    for key in spec.noise_keys:
+    for key in algorithm.noise_keys:
         if key in kwargs:
             kwargs[key] = float(kwargs[key]) * scale
-    kwargs = spec.prepare(kwargs, env_name or "")
-    if "action_spec" in inspect.signature(spec.loss_class).parameters:
+    kwargs = algorithm.prepare(kwargs, env_name or "")
+    if "action_spec" in inspect.signature(algorithm.loss_class).parameters:
         kwargs["action_spec"] = action_spec
-    loss = spec.loss_class(actor, critic, **kwargs)
+    loss = algorithm.loss_class(actor, critic, **kwargs)
     loss.make_value_estimator(gamma=cfg["gamma"])
     return loss
 
 
-def build_policy(loss: ActorCriticLoss, loss_cfg, env, *, spec: AlgorithmSpec | None = None) -> TensorDictModuleBase:
+def build_policy(loss: ActorCriticLoss, loss_cfg, env, *,
+                 algorithm: AlgorithmSpec | None = None) -> TensorDictModuleBase:
     """The acting policy the algorithm declares: the actor (SD3: its Q rule) plus exploration noise.
 
     The noise acts only under ``ExplorationType.RANDOM`` (the collector's mode); evaluation
     runs the same policy under ``ExplorationType.DETERMINISTIC``. SAC explores by sampling its
-    own distribution and gets no extra noise. ``spec``: the algorithm (by default the
+    own distribution and gets no extra noise. ``algorithm``: its spec (by default the
     registered one of the loss's class).
     """
-    return (spec or spec_of(loss)).acting_policy(loss, _as_dict(loss_cfg), env)
+    return (algorithm or spec_of(loss)).acting_policy(loss, _as_dict(loss_cfg), env)
 
 
 def build_optimizers(
-    loss: ActorCriticLoss, optim_cfg, *, spec: AlgorithmSpec | None = None
+    loss: ActorCriticLoss, optim_cfg, *, algorithm: AlgorithmSpec | None = None
 ) -> dict[str, torch.optim.Optimizer]:
     """Adam for each parameter group the algorithm declares (actor, critics, SAC's temperature).
 
@@ -101,13 +102,14 @@ def build_optimizers(
     # per-tensor loop it replaces took a fifth of a CPU update
     adam = functools.partial(torch.optim.Adam, fused=True)
     optimizers = {}
-    for name, params in (spec or spec_of(loss)).parameter_groups(loss).items():
+    for name, params in (algorithm or spec_of(loss)).parameter_groups(loss).items():
         decay = cfg["critic_weight_decay"] if name == "critic" else 0.0
         optimizers[name] = adam(params, lr=cfg.get(f"{name}_lr") or lr, weight_decay=decay)
     return optimizers
 
 
-def build_target_updater(loss: ActorCriticLoss, updater_cfg, *, spec: AlgorithmSpec | None = None) -> TargetNetUpdater:
+def build_target_updater(loss: ActorCriticLoss, updater_cfg, *,
+                         algorithm: AlgorithmSpec | None = None) -> TargetNetUpdater:
     """A soft update (``tau``; the algorithm's soft updater: TorchRL's
     :class:`~torchrl.objectives.SoftUpdate` in one fused step,
     :class:`~cc_torchrl.objectives.ForeachSoftUpdate`, or SD3's pair by pair,
@@ -115,5 +117,5 @@ def build_target_updater(loss: ActorCriticLoss, updater_cfg, *, spec: AlgorithmS
     :class:`~torchrl.objectives.HardUpdate` (``interval``). The ranges are the schema's."""
     cfg = _as_dict(updater_cfg)
     if cfg["name"] == "soft":
-        return (spec or spec_of(loss)).target_updater(loss, tau=cfg["tau"])
+        return (algorithm or spec_of(loss)).target_updater(loss, tau=cfg["tau"])
     return HardUpdate(loss, value_network_update_interval=cfg["interval"])

@@ -2,7 +2,7 @@
 
 :func:`train` prepares a run -- validation, the environments, the parts the algorithm's spec
 declares, the :class:`~cc_torchrl.trainers.run_state.RunState` (restored on resume) -- and
-hands it to :class:`Run`, whose loop is one named step per line. The steps' helpers live in
+hands it to :class:`TrainingRun`, whose loop is one named step per line. The steps' helpers live in
 their own modules: signals (``cc_torchrl.trainers.signals``), output files
 (``cc_torchrl.trainers.outputs``), resume checks (``cc_torchrl.trainers.resume``),
 progress (``cc_torchrl.trainers.progress``), faults (``cc_torchrl.trainers.faults``). The
@@ -63,7 +63,7 @@ from cc_torchrl.trainers.run_state import RunState
 from cc_torchrl.trainers.signals import StopSignals, TrainingInterrupted, hold_stop_signals
 from cc_torchrl.trainers.update import NonFiniteError, UpdateStep
 
-__all__ = ["TrainingInterrupted", "Run", "train", "resolve_device", "total_frames_of",
+__all__ = ["TrainingInterrupted", "TrainingRun", "train", "resolve_device", "total_frames_of",
            "reads_episode_starts"]
 
 log = logging.getLogger("cc_torchrl")
@@ -93,7 +93,7 @@ def _health_monitor(cfg: DictConfig, loss, env) -> HealthMonitor:
     )
 
 
-class Run:
+class TrainingRun:
     """One process of a run: its loop, one named step per line, and the steps.
 
     Args:
@@ -148,7 +148,7 @@ class Run:
 
     # -- the loop ------------------------------------------------------------------------------
 
-    def run(self) -> dict:
+    def execute(self) -> dict:
         """Train to the budget; returns the summary (also written to ``summary.json``)."""
         # cc-train's signal handlers, active since start-up (a signal before this point stops the run here)
         with StopSignals.current() as self.stop:
@@ -215,11 +215,11 @@ class Run:
         try:
             while state.credit >= 1 and self.stop.signum is None:
                 self.watch.check()
-                self.window.append(state.update(self.buffer))
+                self.window.append(state.update_step(self.buffer))
                 state.credit -= 1
                 self.unsynced += 1
-            if state.update.cudagraphs:  # the device-side record of this batch's updates
-                state.update.check_finite()
+            if state.update_step.cudagraphs:  # the device-side record of this batch's updates
+                state.update_step.check_finite()
         except NonFiniteError as err:
             err.frame, err.checkpoint = state.frames, self.last_ckpt["path"]
             raise
@@ -508,22 +508,22 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
 
     if cfg.replay.storage == "memmap":  # scratch files of an earlier process; a checkpoint holds its own copy
         shutil.rmtree(run_dir / "replay_memmap", ignore_errors=True)
-    spec = spec_named(cfg.loss.name)
+    algorithm = spec_named(cfg.loss.name)
     loss = build_loss(cfg.loss, cfg.network, env, env_name=cfg.env.name).to(device)
     log.info("%s network paths: %s", type(loss).__name__, loss.network_paths)
-    policy = build_policy(loss, cfg.loss, env, spec=spec)
+    policy = build_policy(loss, cfg.loss, env, algorithm=algorithm)
     if reads_episode_starts(policy):  # the policy resets on the environment's episode-start flag (OU noise)
         env.append_transform(InitTracker())
     update = UpdateStep(
         loss,
-        build_optimizers(loss, cfg.optim, spec=spec),
-        build_target_updater(loss, cfg.target_updater, spec=spec),
+        build_optimizers(loss, cfg.optim, algorithm=algorithm),
+        build_target_updater(loss, cfg.target_updater, algorithm=algorithm),
         policy_delay=cfg.loss.policy_delay,
         max_grad_norm=cfg.optim.max_grad_norm,
         sequential=bool(cfg.loss.get("sequential", False)),
         compile=cfg.compile,
         cudagraphs=cfg.cudagraphs,
-        spec=spec,
+        algorithm=algorithm,
     )
     buffer = make_replay_buffer(
         cfg.replay.name,
@@ -550,6 +550,6 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
         if cfg.logger.name == "csv":
             trim_csv_logs(run_dir / "logs", state.frames)
         log.info("resuming from %s (%d frames)", resume_from, state.frames)
-    run = Run(cfg, run_dir, state, env=env, eval_env=eval_env, policy=policy, buffer=buffer, total=total,
-              resumed_from=resume_from, device=device, frame_shape=frame_shape)
-    return run.run()
+    training = TrainingRun(cfg, run_dir, state, env=env, eval_env=eval_env, policy=policy, buffer=buffer,
+                           total=total, resumed_from=resume_from, device=device, frame_shape=frame_shape)
+    return training.execute()

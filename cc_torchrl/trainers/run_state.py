@@ -22,8 +22,8 @@ class RunState:
     Args:
         config: the run's resolved config, saved so that a resume can check and restore it.
         loss: the loss module (networks, targets, temperature).
-        update: the :class:`~cc_torchrl.trainers.UpdateStep` (optimizers, update count,
-            target updater).
+        update_step: the :class:`~cc_torchrl.trainers.UpdateStep` that runs the updates (optimizers, update
+            count, target updater).
         monitor: the :class:`~cc_torchrl.trainers.health.HealthMonitor`.
         observation_stats: the observation normalization's statistics (``None`` without it).
 
@@ -39,7 +39,7 @@ class RunState:
 
     config: dict
     loss: torch.nn.Module
-    update: object
+    update_step: object
     monitor: object
     observation_stats: dict | None = None
     frames: int = 0
@@ -57,7 +57,7 @@ class RunState:
     @property
     def updates(self) -> int:
         """Gradient updates made so far (the update step's count)."""
-        return self.update.num_updates
+        return self.update_step.num_updates
 
     def segment(self) -> dict:
         """This process's segment of the run: the frames it collected, its wall time, frames/s and the
@@ -72,7 +72,7 @@ class RunState:
         return {
             "frames": self.frames,
             "loss": self.loss.state_dict(),
-            "update": self.update.state_dict(),
+            "update": self.update_step.state_dict(),
             "rng": torch.get_rng_state(),
             "curve": self.curve,
             "credit": self.credit,
@@ -87,9 +87,9 @@ class RunState:
         self.loss.load_state_dict(state["loss"])
         # the optimizers' moments are the checkpoint's, their learning rates the ones given now
         # (a resume may change optim.lr and the like)
-        rates = {key: [group["lr"] for group in opt.param_groups] for key, opt in self.update.optimizers.items()}
-        self.update.load_state_dict(state["update"])
-        for key, opt in self.update.optimizers.items():
+        rates = {key: [group["lr"] for group in opt.param_groups] for key, opt in self.update_step.optimizers.items()}
+        self.update_step.load_state_dict(state["update"])
+        for key, opt in self.update_step.optimizers.items():
             for group, lr in zip(opt.param_groups, rates[key], strict=True):
                 group["lr"] = lr
         torch.set_rng_state(state["rng"])

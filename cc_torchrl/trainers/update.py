@@ -106,7 +106,7 @@ class UpdateStep:
         sequential: the pair-by-pair schedule of an algorithm with several pairs (SD3).
         compile: run the loss's ``value_loss`` and ``actor_loss`` through ``torch.compile``.
         cudagraphs: the capturable update above (every optimizer a fused Adam).
-        spec: the algorithm; by default the registered one of the loss's class.
+        algorithm: the algorithm's spec; by default the registered one of the loss's class.
 
     Examples:
         >>> import torch
@@ -116,15 +116,15 @@ class UpdateStep:
         >>> from cc_torchrl.modules import make_deterministic_actor, make_qvalue
         >>> from cc_torchrl.objectives import TD3Loss
         >>> from tensordict import TensorDict
-        >>> spec = Bounded(-torch.ones(1), torch.ones(1), (1,))
-        >>> loss = TD3Loss(make_deterministic_actor(2, spec, hidden_sizes=(8,)),
-        ...                make_qvalue(2, 1, hidden_sizes=(8,)), action_spec=spec)
+        >>> action_spec = Bounded(-torch.ones(1), torch.ones(1), (1,))
+        >>> loss = TD3Loss(make_deterministic_actor(2, action_spec, hidden_sizes=(8,)),
+        ...                make_qvalue(2, 1, hidden_sizes=(8,)), action_spec=action_spec)
         >>> optimizers = {"critic": torch.optim.Adam(loss.qvalue_network_params.parameters()),
         ...               "actor": torch.optim.Adam(loss.actor_network_params.parameters())}
         >>> step = UpdateStep(loss, optimizers, SoftUpdate(loss, tau=0.005), policy_delay=2)
         >>> rb = make_replay_buffer(size=100, batch_size=8)
         >>> _ = rb.extend(TensorDict({
-        ...     "observation": torch.randn(32, 2), "action": spec.rand((32,)),
+        ...     "observation": torch.randn(32, 2), "action": action_spec.rand((32,)),
         ...     ("next", "observation"): torch.randn(32, 2), ("next", "reward"): torch.randn(32, 1),
         ...     ("next", "done"): torch.zeros(32, 1, dtype=torch.bool),
         ...     ("next", "terminated"): torch.zeros(32, 1, dtype=torch.bool)}, [32]))
@@ -144,13 +144,13 @@ class UpdateStep:
         sequential: bool = False,
         compile: bool = False,
         cudagraphs: bool = False,
-        spec: AlgorithmSpec | None = None,
+        algorithm: AlgorithmSpec | None = None,
     ) -> None:
         check_positive_int("UpdateStep: policy_delay", policy_delay)
         if max_grad_norm is not None and not max_grad_norm > 0:
             raise ValueError(f"UpdateStep: max_grad_norm={max_grad_norm!r} is not supported; expected None or > 0.")
-        self.spec = spec_of(loss) if spec is None else spec
-        if sequential and self.spec.pairs < 2:
+        self.algorithm = spec_of(loss) if algorithm is None else algorithm
+        if sequential and self.algorithm.pairs < 2:
             raise ValueError(
                 f"UpdateStep: sequential=True is the pair-by-pair schedule; {type(loss).__name__} has no pairs."
             )
@@ -286,7 +286,7 @@ class UpdateStep:
         metrics[self._critic_key] = loss_qvalue.detach()
         if actor_step:
             loss_actor, actor_metrics = self._actor_loss(batch, **kwargs)
-            extra, extra_metrics = self.spec.actor_terms(self.loss, actor_metrics, batch, self.optimizers)
+            extra, extra_metrics = self.algorithm.actor_terms(self.loss, actor_metrics, batch, self.optimizers)
             self._optimize(("actor", loss_actor, "loss_actor" + suffix), *extra)
             metrics.update(extra_metrics, **{k: v for k, v in actor_metrics.items() if v.ndim == 0},
                            loss_actor=loss_actor.detach())
@@ -328,12 +328,12 @@ class UpdateStep:
 
     @property
     def _critic_key(self) -> str:
-        return self.spec.critic_loss_key
+        return self.algorithm.critic_loss_key
 
     @property
     def _pairwise_targets(self) -> bool:
         """Whether the target updater moves one pair at a time (each pass its own pair's)."""
-        return self.spec.pairs > 1 and isinstance(self.target_updater, self.spec.target_updater)
+        return self.algorithm.pairs > 1 and isinstance(self.target_updater, self.algorithm.target_updater)
 
     def __call__(self, buffer: TensorDictReplayBuffer) -> TensorDict:
         """Run one update on batches sampled from ``buffer``; returns detached scalar metrics."""

@@ -326,7 +326,7 @@ class ReportExample(SphinxDirective):
     def run(self) -> list[nodes.Node]:
         import json
 
-        from cc_torchrl.report import Run, group_runs, markdown_report, plot_groups
+        from cc_torchrl.report import ReportedRun, group_runs, markdown_report, plot_groups
 
         env, *losses = self.arguments[0].split() + self.arguments[1].split()
         self.env.note_dependency(str(LEARNING_JSON))
@@ -336,7 +336,7 @@ class ReportExample(SphinxDirective):
         if not recorded:
             raise self.error(f"cc-report-example: learning.json has no run of {losses} on {env}")
         sweep = Path("multirun") / "<date>" / "<time>"
-        runs = [Run(sweep / str(i), composed_config(r["command"]),
+        runs = [ReportedRun(sweep / str(i), composed_config(r["command"]),
                     {k: r[k] for k in ("seed", "env", "loss", "frames", "fps", "eval_return_mean",
                                        "best_eval_return")},
                     tuple((int(f), float(v)) for f, v in r["curve"]))
