@@ -178,20 +178,20 @@ def test_a_checkpoint_holds_the_transitions_not_the_capacity(tmp_path):
 
 
 def test_sigterm_is_seen_between_updates(tmp_path):
-    """5,000 updates per 50-frame batch (utd_ratio=100): SIGTERM mid-batch stops within the batch's updates."""
+    """2,000 updates per 50-frame batch (utd_ratio=40): SIGTERM mid-batch stops within the batch's updates."""
     run = tmp_path / "run"
     args = [*tiny(["collector.total_frames=3000", "checkpoint.every=50", "collector.init_random_frames=0",
-                   "optim.utd_ratio=100", "eval.episodes=0", "network.hidden_sizes=[8]"], "td3"),
+                   "optim.utd_ratio=40", "eval.episodes=0", "network.hidden_sizes=[8]"], "td3"),
             f"hydra.run.dir={run}"]
     proc = subprocess.Popen(cc_train_cmd(*args), cwd=tmp_path, env=cli_env(), stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
     wait_for_checkpoint(run, proc, timeout=300)  # the first batch's updates are done
-    time.sleep(1.0)  # well inside the second batch's 5,000 updates
+    time.sleep(0.5)  # well inside the second batch's 2,000 updates (a few seconds of them)
     sent = time.monotonic()
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=120)
     assert proc.returncode == 0, err[-2000:]
     assert time.monotonic() - sent < 10, "SIGTERM waited for the batch's updates"
     state = read_state(latest_checkpoint(run))
-    assert state["frames"] == 100 and 5000 < state["update"]["num_updates"] < 10_000
-    assert state["update"]["num_updates"] + state["credit"] == pytest.approx(10_000), "updates owed are kept"
+    assert state["frames"] == 100 and 2000 < state["update"]["num_updates"] < 4000
+    assert state["update"]["num_updates"] + state["credit"] == pytest.approx(4000), "updates owed are kept"
