@@ -18,7 +18,7 @@ A sweep (``-m``) runs every job; the failed ones are listed at the end, with the
 directory, and the sweep exits with the status of the first failed job.
 
 ``resume=true`` trains on with the run's own config (the newest intact checkpoint's), changed only
-by the overrides given now where a resume may change them (:data:`~cc_torchrl.trainers.resume.RESUME_FREE`);
+by the overrides given now where a resume may change them (:data:`~cc_torchrl.configs.resume_keys.RESUME_FREE`, also in ``--help``);
 the run's first command line stays in ``.hydra/run_overrides.yaml``, and every resume's overrides
 are added to ``.hydra/resume_history.yaml``.
 
@@ -32,6 +32,7 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import textwrap
 from pathlib import Path
 
 import hydra
@@ -42,6 +43,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from cc_torchrl.compose_errors import compose_error, one_line
 from cc_torchrl.configs import register_configs
 from cc_torchrl.configs.errors import ConfigError
+from cc_torchrl.configs.resume_keys import free_text
 # the exit status per outcome, defined once (its table is also in --help and the docs)
 from cc_torchrl.exits import (EXIT_ENV_CRASH, EXIT_NON_FINITE, EXIT_OUTPUT, EXIT_SIGINT, EXIT_USER_ERROR,
                               exit_statuses_text)
@@ -51,8 +53,17 @@ __all__ = ["main", "train_task", "help_text"]
 
 log = logging.getLogger("cc_torchrl")
 
+
+
+def _resume_text(width: int = 100) -> str:
+    """What a resume may change, for ``cc-train --help``."""
+    text = f"With resume=true, {free_text().removeprefix('on resume ')}; every other key is the checkpoint's."
+    return textwrap.fill(text, width=width)
+
+
 register_configs()
 OmegaConf.register_new_resolver("cc.exit_statuses", exit_statuses_text, replace=True)  # for --help's header
+OmegaConf.register_new_resolver("cc.resume_free", _resume_text, replace=True)  # for --help's footer
 
 #: the user's own ``HYDRA_FULL_ERROR``, for this process and the ones it starts (:func:`main` has Hydra
 #: raise every error, so that each one is reported here, in one line)

@@ -29,6 +29,7 @@ hydra:
     footer: |
       Examples: cc-train loss=td3 env=hopper | cc-train experiment=td3_paper env=halfcheetah |
       cc-train -m loss=td3,sac seed=0,1,2 | cc-train resume=true hydra.run.dir=<the run's directory>
+      ${cc.resume_free:}
       Use --hydra-help for Hydra's own flags.
     # the groups to pick options from (the schemas' own groups are not options)
     template: |

@@ -151,6 +151,22 @@ def test_schemas_are_not_options(tmp_path):
     assert {"env", "loss", "experiment"} <= set(groups) and not [g for g in groups if g.startswith(("schema", "hydra"))]
 
 
+def test_help_says_the_exit_statuses_and_what_a_resume_may_change_from_their_definitions(tmp_path):
+    from cc_torchrl.configs.resume_keys import RESUME_FREE
+    from cc_torchrl.exits import EXIT_STATUSES
+
+    text = " ".join(cc_train("--help", cwd=tmp_path, check=True).stdout.split())
+    for status, meaning in EXIT_STATUSES.items():
+        assert f"{status} {meaning}" in text, status
+    said = text.split("With resume=true, only ")[1].split("; every other key is the checkpoint's.")[0]
+    for key in RESUME_FREE:
+        if key == "resume":
+            continue
+        shown = "the learning rates" if key.endswith("lr") else "the budget" if key == "env.default_frames" else key
+        assert shown in said, key
+    assert "optim.batch_size" not in said and "loss" not in said
+
+
 def test_a_failing_job_does_not_stop_the_sweep(tmp_path):
     """The basic launcher, which runs the jobs in this process (joblib's: :func:`test_joblib_multirun`)."""
     sweep = tmp_path / "sweep"

@@ -17,7 +17,8 @@ from cc_torchrl.configs import ConfigError
 from cc_torchrl.trainers.checkpoint import (CHECKPOINT_DIR, CheckpointDamaged, latest_checkpoint, read_state,
                                             verify_checkpoint)
 from cc_torchrl.trainers.loop import train
-from cc_torchrl.trainers.resume import is_free, resumed_config
+from cc_torchrl.configs.resume_keys import is_free
+from cc_torchrl.trainers.resume import resumed_config
 from tests.cli import cc_train
 from tests.conftest import compose_config, tiny
 from tests.trainers.test_train import check_run

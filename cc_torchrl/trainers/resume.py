@@ -9,61 +9,17 @@ from omegaconf import DictConfig, OmegaConf
 
 from cc_torchrl._dotted import flatten
 from cc_torchrl.configs.errors import ConfigError
+# defined beside the configs, where cc-train --help reads them without importing torch
+from cc_torchrl.configs.resume_keys import RESUME_FREE, free_text, is_free
 from cc_torchrl.trainers.checkpoint import CHECKPOINT_DIR, CheckpointDamaged, intact_checkpoint, read_state
 
-__all__ = ["resume_point", "check_resume", "check_frames_left", "resumed_config", "is_free", "RESUME_FREE"]
+__all__ = ["resume_point", "check_resume", "check_frames_left", "resumed_config"]
 
 log = logging.getLogger("cc_torchrl")
 
 
-#: The keys a resumed run may change: the settings that no saved state depends on. A key names itself and every
-#: key under it. Every other key (the loss, the networks, the environment, the replay buffer, the target updater,
-#: the seed, the batch size, the weight decay) is the checkpoint's, and a change is refused. The error messages
-#: and the list in the docs are made from this tuple.
-RESUME_FREE = (
-    "optim.lr", "optim.actor_lr", "optim.critic_lr", "optim.alpha_lr", "optim.max_grad_norm", "optim.utd_ratio",
-    "env.reward_scale", "env.default_frames", "collector", "eval", "logger", "checkpoint", "health", "device",
-    "compile", "cudagraphs", "resume",
-)
-
-
-def _said(key: str) -> str:
-    """How an error message names a dotted key of :data:`RESUME_FREE`: the learning rates and the budget by their
-    meaning, every other key by itself."""
-    if key.rpartition(".")[2] == "lr" or key.endswith("_lr"):
-        return "the learning rates"
-    return "the budget" if key == "env.default_frames" else key
-
-
-def _and(words: list[str]) -> str:
-    return ", ".join(words[:-1]) + " and " + words[-1] if len(words) > 1 else "".join(words)
-
-
-def _free_text(free: tuple[str, ...] = RESUME_FREE) -> str:
-    """What a resume may change, in words, for the error messages: the dotted keys of ``free`` one by one, then its
-    whole groups as settings (``resume`` itself is left out).
-
-    Examples:
-        >>> _free_text(("optim.lr", "optim.critic_lr", "optim.utd_ratio", "eval", "device", "resume"))
-        'on resume only the learning rates, optim.utd_ratio and the eval and device settings may change'
-    """
-    leaves = list(dict.fromkeys(_said(key) for key in free if "." in key))
-    groups = [key for key in free if "." not in key and key != "resume"]
-    settings = [f"the {_and(groups)} settings"] if groups else []
-    return f"on resume only {_and(leaves + settings)} may change"
-
-
-_FREE_TEXT = _free_text()
-
-
-def is_free(key: str) -> bool:
-    """Whether a resumed run may change ``key`` (see :data:`RESUME_FREE`).
-
-    Examples:
-        >>> is_free("optim.lr"), is_free("eval.every"), is_free("optim.batch_size"), is_free("loss.gamma")
-        (True, True, False, False)
-    """
-    return any(key == free or key.startswith(free + ".") for free in RESUME_FREE)
+#: what a resume may change, in words, for the error messages
+_FREE_TEXT = free_text()
 
 
 def check_resume(saved: dict, cfg: DictConfig, path: Path) -> None:

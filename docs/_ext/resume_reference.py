@@ -1,4 +1,4 @@
-"""What a resumed run may change, rendered from :data:`cc_torchrl.trainers.resume.RESUME_FREE`.
+"""What a resumed run may change, rendered from :data:`cc_torchrl.configs.resume_keys.RESUME_FREE`.
 
 Directive:
 
@@ -27,7 +27,7 @@ def _and(words: list[str]) -> str:
 def free_bullets() -> list[str]:
     """The bullets' text, in the order of ``RESUME_FREE``."""
     from cc_torchrl.configs.schema import TrainConfig
-    from cc_torchrl.trainers.resume import RESUME_FREE
+    from cc_torchrl.configs.resume_keys import RESUME_FREE
 
     groups = {name for name, kind in typing.get_type_hints(TrainConfig).items() if dataclasses.is_dataclass(kind)}
     single: dict[str, list[str]] = {}
