@@ -169,8 +169,15 @@ def _help_request(argv: list[str]) -> tuple[list[str], bool] | None:
 def main() -> None:
     """``cc-train``: Hydra's command line, every user error in one line and its exit status (see the
     module docstring); ``HYDRA_FULL_ERROR=1`` shows the whole error instead."""
+    from cc_torchrl.trainers.signals import exit_on_signal  # the standard library only: no wait for torch
+
     with Invocation().active() as invocation:  # this command's records: none of an earlier main() in the process
-        _command(invocation)
+        try:
+            _command(invocation)
+        except SystemExit as done:  # a signal during the clean-up that follows ends the process with this status
+            exit_on_signal(done.code if isinstance(done.code, int) else 0 if done.code is None else 1)
+            raise
+        exit_on_signal(0)
 
 
 def _command(invocation: Invocation) -> None:

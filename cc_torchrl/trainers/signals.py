@@ -17,7 +17,7 @@ import signal
 import sys
 import threading
 
-__all__ = ["TrainingInterrupted", "StopSignals", "hold_stop_signals"]
+__all__ = ["TrainingInterrupted", "StopSignals", "hold_stop_signals", "exit_on_signal"]
 
 log = logging.getLogger("cc_torchrl")
 
@@ -111,6 +111,27 @@ class StopSignals:
         self._previous.clear()
         if StopSignals._active is self:
             StopSignals._active = None
+
+
+def exit_on_signal(status: int) -> None:
+    """The command is over, its files written and its exit status decided: from here to the process's end,
+    SIGTERM and SIGINT end it at once with that ``status``.
+
+    The interpreter's clean-up after a run (torch's, the collectors', the loggers') takes a second or two.
+    Without this, a signal in that window (a scheduler's SIGTERM as the run finishes) would kill the process
+    with the signal's default action, and its status (143, 130) would say the run was cut short when it was not.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def handler(signum, frame) -> None:
+        for stream in (*(getattr(h, "stream", None) for h in logging.getLogger().handlers), sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(status)
+
+    for sig in StopSignals.SIGNALS:
+        signal.signal(sig, handler)
 
 
 @contextlib.contextmanager

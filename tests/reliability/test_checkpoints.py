@@ -165,6 +165,21 @@ def test_sigterm_and_sigint_write_a_final_checkpoint_and_exit_cleanly(tmp_path, 
     assert not (run / "summary.json").exists(), "an interrupted run is not a finished one"
 
 
+@pytest.mark.parametrize("sig, status", [(signal.SIGTERM, 0), (signal.SIGINT, 130), (signal.SIGTERM, 2)])
+def test_a_signal_after_the_command_is_over_ends_the_process_with_the_command_s_status(sig, status):
+    """The interpreter's clean-up after a run takes a second or two; a signal then (a scheduler's, as the run
+    finishes) ends the process at once with the status cc-train decided, not by the signal's default action."""
+    import sys
+
+    code = ("import os, signal, time\n"
+            "from cc_torchrl.trainers.signals import exit_on_signal\n"
+            f"exit_on_signal({status})\n"
+            f"os.kill(os.getpid(), signal.{sig.name})\n"
+            "time.sleep(30)\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == status, result.stderr[-2000:]
+
+
 def test_a_checkpoint_holds_the_transitions_not_the_capacity(tmp_path):
     sizes = {}
     for capacity in (1000, 1_000_000):
