@@ -54,7 +54,6 @@ __all__ = ["main", "train_task", "help_text"]
 log = logging.getLogger("cc_torchrl")
 
 
-
 def _resume_text(width: int = 100) -> str:
     """What a resume may change, for ``cc-train --help``."""
     text = f"With resume=true, {free_text().removeprefix('on resume ')}; every other key is the checkpoint's."

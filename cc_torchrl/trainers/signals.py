@@ -82,9 +82,7 @@ class StopSignals:
               "is intact (resume=true continues from it).", file=sys.stderr, flush=True)
         for child in multiprocessing.active_children():
             child.kill()
-        for handler in logging.getLogger().handlers:
-            with contextlib.suppress(Exception):
-                handler.flush()
+        _flush_outputs()
         os._exit(128 + signum)
 
     def claim(self) -> None:
@@ -113,6 +111,13 @@ class StopSignals:
             StopSignals._active = None
 
 
+def _flush_outputs() -> None:
+    """What the log handlers and the console hold, written out before an ``os._exit`` (which flushes nothing)."""
+    for stream in (*logging.getLogger().handlers, sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+
+
 def exit_on_signal(status: int) -> None:
     """The command is over, its files written and its exit status decided: from here to the process's end,
     SIGTERM and SIGINT end it at once with that ``status``.
@@ -125,9 +130,7 @@ def exit_on_signal(status: int) -> None:
         return
 
     def handler(signum, frame) -> None:
-        for stream in (*(getattr(h, "stream", None) for h in logging.getLogger().handlers), sys.stdout, sys.stderr):
-            with contextlib.suppress(Exception):
-                stream.flush()
+        _flush_outputs()
         os._exit(status)
 
     for sig in StopSignals.SIGNALS:

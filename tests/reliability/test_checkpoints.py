@@ -174,10 +174,26 @@ def test_a_signal_after_the_command_is_over_ends_the_process_with_the_command_s_
     code = ("import os, signal, time\n"
             "from cc_torchrl.trainers.signals import exit_on_signal\n"
             f"exit_on_signal({status})\n"
+            "print('the run is done', end='')\n"  # to a pipe, buffered: written out by the handler
             f"os.kill(os.getpid(), signal.{sig.name})\n"
             "time.sleep(30)\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.returncode == status, result.stderr[-2000:]
+    assert result.stdout == "the run is done"
+
+
+def test_a_second_signal_ends_the_process_at_once_with_128_plus_its_number():
+    import sys
+
+    code = ("import signal, time\n"
+            "from cc_torchrl.trainers.signals import StopSignals\n"
+            "print('progress so far', end='')\n"
+            "StopSignals.force(signal.SIGTERM)\n"
+            "time.sleep(30)\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 128 + signal.SIGTERM, result.stderr[-2000:]
+    assert result.stdout == "progress so far"
+    assert result.stderr.startswith("cc-train: second signal (SIGTERM): exiting now, without waiting;")
 
 
 def test_a_checkpoint_holds_the_transitions_not_the_capacity(tmp_path):
