@@ -11,6 +11,7 @@ run's session left behind; then ``resume=true`` must finish the run at exactly
     python -m benchmarks.signal_stress                              # every collector, 20 moments each
     python -m benchmarks.signal_stress --collectors async --moments 20 --markdown stress.md
     python -m benchmarks.signal_stress --collectors sync --moments 2 --horizon 5 --no-resume   # a smoke run
+    python -m benchmarks.signal_stress --collectors async --moments 20 --at 15   # the same moment, 20 times
 
 A stop counts as in time when the run exits within ``--limit`` seconds of the signal (10 s: one
 update plus the checkpoint write, and the workers' bounded shutdown).
@@ -119,8 +120,11 @@ def trial(setting: str, delay: float, run_dir: Path, frames: int, limit: float, 
 
 
 def markdown(rows: list[dict], args) -> str:
-    lines = [f"# SIGTERM at random moments, per collector\n\n`{_report.command('benchmarks.signal_stress')}`\n",
-             f"{args.moments} moments per setting, uniform in [0, {args.horizon}] s after the start; a stop is in "
+    title = f"SIGTERM {args.at:g} s after the start" if args.at is not None else "SIGTERM at random moments"
+    lines = [f"# {title}, per collector\n\n`{_report.command('benchmarks.signal_stress')}`\n",
+             f"{args.moments} moments per setting, "
+             + (f"each {args.at:g} s" if args.at is not None else f"uniform in [0, {args.horizon}] s")
+             + " after the start; a stop is in "
              f"time within {args.limit:g} s of the signal; the resume must end at {args.frames} frames.\n",
              "A run the signal reached after its last batch finishes instead (its final evaluation, checkpoint "
              "and summary), as it should; it is counted apart.\n",
@@ -157,6 +161,8 @@ def main(argv=None) -> int:
     parser.add_argument("--frames", type=int, default=3000, help="collector.total_frames of each run")
     parser.add_argument("--limit", type=float, default=10.0, help="seconds a stop may take")
     parser.add_argument("--seed", type=int, default=0, help="of the moments drawn")
+    parser.add_argument("--at", type=float, default=None, metavar="SECONDS",
+                        help="every signal this many seconds after the start, instead of at random moments")
     parser.add_argument("--no-resume", dest="resume", action="store_false", help="skip the resumes")
     parser.add_argument("--json", default=None)
     parser.add_argument("--markdown", default=None, help="also write the table here")
@@ -164,12 +170,15 @@ def main(argv=None) -> int:
     if args.moments < 1 or args.horizon <= 0 or args.frames < 200 or args.frames % 200:
         parser.error(f"--moments={args.moments}, --horizon={args.horizon}, --frames={args.frames}: expected at least "
                      "one moment, a positive horizon and a multiple of 200 frames (a batch of every setting)")
+    if args.at is not None and args.at < 0:
+        parser.error(f"--at={args.at}: expected seconds after the start, at least 0")
     draw = random.Random(args.seed)
+    moment = (lambda: args.at) if args.at is not None else (lambda: draw.uniform(0, args.horizon))
     rows = []
     with tempfile.TemporaryDirectory(prefix="signal_stress_") as tmp:
         for setting in args.collectors:
             for i in range(args.moments):
-                row = trial(setting, draw.uniform(0, args.horizon), Path(tmp) / f"{setting}_{i}", args.frames,
+                row = trial(setting, moment(), Path(tmp) / f"{setting}_{i}", args.frames,
                             args.limit, args.resume)
                 rows.append(row)
                 print(json.dumps(row), flush=True)

@@ -339,7 +339,7 @@ def test_signal_stress_signals_a_run_and_tabulates_what_it_did(tmp_path, capsys)
     from benchmarks import signal_stress
 
     out = tmp_path / "stress.json"
-    status = signal_stress.main(["--collectors", "sync", "--moments", "1", "--horizon", "0.001", "--frames", "400",
+    status = signal_stress.main(["--collectors", "sync", "--moments", "1", "--at", "0", "--frames", "400",
                                  "--no-resume", "--json", str(out), "--markdown", str(tmp_path / "stress.md")])
     (row,) = json.loads(out.read_text())
     assert row["setting"] == "sync" and not row["finished_before_signal"] and not row["hung"]
@@ -348,3 +348,5 @@ def test_signal_stress_signals_a_run_and_tabulates_what_it_did(tmp_path, capsys)
     (line,) = [r for r in table_rows((tmp_path / "stress.md").read_text()) if r[0] == "sync"]
     trials, stopped, finished, in_time, exit_0 = line[1:6]
     assert (trials, stopped, finished, in_time, exit_0) == ("1", "0", "0", "1", "0") and line[-1] == "0 of 1", line
+    text = (tmp_path / "stress.md").read_text()
+    assert text.startswith("# SIGTERM 0 s after the start, per collector") and "1 moments per setting, each 0 s" in text

@@ -9,6 +9,7 @@ once (:meth:`StopSignals.force`).
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import logging
 import multiprocessing
@@ -135,6 +136,22 @@ def exit_on_signal(status: int) -> None:
 
     for sig in StopSignals.SIGNALS:
         signal.signal(sig, handler)
+    global _status_decided
+    _status_decided = True
+
+
+_status_decided = False
+
+
+@atexit.register  # at import, before torch's and the collectors' own: so it runs after them, the last exit handler
+def _ignore_stop_signals_at_the_end() -> None:
+    """After the last exit handler, Python puts the default action back on every signal it handled, and a
+    SIGTERM in the interpreter's final tear-down would end a finished command with -15. Once
+    :func:`exit_on_signal` has decided the status, the last exit handler ignores SIGTERM and SIGINT instead
+    (Python leaves an ignored signal ignored): the process exits a moment later with that status."""
+    if _status_decided and threading.current_thread() is threading.main_thread():
+        for sig in StopSignals.SIGNALS:
+            signal.signal(sig, signal.SIG_IGN)
 
 
 @contextlib.contextmanager

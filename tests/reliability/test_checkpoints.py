@@ -182,6 +182,25 @@ def test_a_signal_after_the_command_is_over_ends_the_process_with_the_command_s_
     assert result.stdout == "the run is done"
 
 
+def test_a_signal_in_the_interpreter_s_last_tear_down_leaves_the_command_s_status():
+    """After the exit handlers Python puts back the default action of each signal it handled; a SIGTERM while
+    the modules are torn down then ended a finished command with -15 (status 143 here before the fix)."""
+    import sys
+
+    code = ("import os, signal, time\n"
+            "from cc_torchrl.trainers.signals import exit_on_signal\n"
+            "class SignalInTearDown:\n"  # a module global's finalizer: runs after the exit handlers
+            "    def __del__(self):\n"
+            "        os.kill(os.getpid(), signal.SIGTERM)\n"
+            "        time.sleep(0.2)\n"
+            "keep = SignalInTearDown()\n"
+            "exit_on_signal(0)\n"
+            "print('the run is done', end='')\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, (result.returncode, result.stderr[-2000:])
+    assert result.stdout == "the run is done"
+
+
 def test_a_second_signal_ends_the_process_at_once_with_128_plus_its_number():
     import sys
 
