@@ -49,6 +49,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torchrl.envs import ExplorationType, set_exploration_type
 
+from cc_torchrl._words import one_line
 from cc_torchrl.trainers.checkpoint import (CHECKPOINT_DIR, CheckpointDamaged, best_checkpoint, intact_checkpoint,
                                             read_manifest, read_state, verify_checkpoint)
 
@@ -64,10 +65,6 @@ ENV_OVERRIDES = ("seed", "device", "max_episode_steps", "reward_scale", "num_env
 class AgentError(ValueError):
     """A run directory, checkpoint or input an agent cannot be loaded from or act on; the message, one line,
     names the value and what was expected."""
-
-
-def _one_line(text: object) -> str:
-    return " ".join(str(text).split())
 
 
 # -- which checkpoint ------------------------------------------------------------------------------
@@ -356,7 +353,7 @@ def load_agent(run_dir: str | Path, checkpoint: str | Path = "last", *, device: 
         policy = build_policy(loss.to(device), cfg.loss, env, algorithm=spec_named(cfg.loss.name))
     except (RuntimeError, KeyError, TypeError, ValueError) as err:
         raise AgentError(f"checkpoint={str(checkpoint)!r} ({path}) does not fit the networks its config builds "
-                         f"({type(err).__name__}: {_one_line(err)[:200]}); expected a checkpoint cc-train "
+                         f"({type(err).__name__}: {one_line(err)[:200]}); expected a checkpoint cc-train "
                          "wrote.") from None
     obs_dim, act_dim = observation_dim(env), int(env.action_spec.shape[-1])
     env.close()

@@ -12,16 +12,13 @@ import dataclasses
 import difflib
 import re
 
-__all__ = ["compose_error", "one_line"]
+from cc_torchrl._words import one_line
+
+__all__ = ["compose_error"]
 
 #: the type names in OmegaConf's conversion messages, as the line says what was expected
 _TYPES = {"Float": "a number", "Integer": "an integer", "Boolean": "true or false", "bool": "true or false",
           "String": "a string", "str": "a string"}
-
-
-def one_line(text: object) -> str:
-    """``text`` with every run of whitespace, newlines included, as one space."""
-    return " ".join(str(text).split())
 
 
 def _no_links(text: str) -> str:

@@ -19,6 +19,8 @@ import logging
 import os
 import warnings
 
+from cc_torchrl._words import one_line
+
 __all__ = ["quiet_dependencies", "quiet_mujoco", "QUIET_WARNINGS", "QUIET_MUJOCO_WARNINGS"]
 
 log = logging.getLogger("cc_torchrl")
@@ -34,7 +36,7 @@ _mujoco_quiet = False
 
 def _mujoco_warning(message: str) -> None:
     if not message.startswith(QUIET_MUJOCO_WARNINGS):
-        log.warning("MuJoCo: %s", " ".join(message.split()))
+        log.warning("MuJoCo: %s", one_line(message))
 
 
 def quiet_mujoco() -> None:

@@ -28,6 +28,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from cc_torchrl._words import one_line
 from cc_torchrl.exits import EXIT_USER_ERROR  # a user error's status, as cc-train's and cc-report's
 
 __all__ = ["main", "EvalError"]
@@ -204,7 +205,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _check_args(args)
         return _evaluate(args)
     except EvalError as err:
-        print(f"cc-eval: error: {' '.join(str(err).split())}", file=sys.stderr, flush=True)
+        print(f"cc-eval: error: {one_line(err)}", file=sys.stderr, flush=True)
         return EXIT_USER_ERROR
 
 

@@ -24,7 +24,7 @@ from hydra.experimental.callback import Callback
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
-from cc_torchrl.compose_errors import one_line
+from cc_torchrl._words import one_line
 from cc_torchrl.configs.errors import ConfigError
 from cc_torchrl.exits import EXIT_USER_ERROR
 

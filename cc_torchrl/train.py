@@ -40,7 +40,8 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf, open_dict
 
-from cc_torchrl.compose_errors import compose_error, one_line
+from cc_torchrl._words import one_line
+from cc_torchrl.compose_errors import compose_error
 from cc_torchrl.configs import register_configs
 from cc_torchrl.configs.errors import ConfigError
 from cc_torchrl.configs.resume_keys import free_text

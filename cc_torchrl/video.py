@@ -26,6 +26,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from cc_torchrl._words import one_line
+
 __all__ = ["VideoError", "VIDEO_EXTRA", "check_video", "write_mp4", "read_mp4_frames", "Mp4Sink",
            "EpisodeRecorder", "render_fps"]
 
@@ -35,10 +37,6 @@ VIDEO_EXTRA = "pip install 'cc_torchrl[video]'"
 
 class VideoError(ValueError):
     """A video that cannot be made here (a missing package, a task that cannot render); one line."""
-
-
-def _one_line(text: object) -> str:
-    return " ".join(str(text).split())
 
 
 def _headless_pygame() -> None:
@@ -88,9 +86,9 @@ def check_video(env_name: str, what: str = "video") -> tuple[int, int, int]:
             frame = env.render()
     except gym.error.DependencyNotInstalled as err:
         raise VideoError(f"{what} renders env.name={env_name!r}, which needs a package that is not installed "
-                         f"({_one_line(err)[:200]}); expected it installed: {VIDEO_EXTRA}.") from None
+                         f"({one_line(err)[:200]}); expected it installed: {VIDEO_EXTRA}.") from None
     except Exception as err:  # noqa: BLE001 - whatever the renderer raises, named in one line
-        reason = f"{type(err).__name__}: {_one_line(err)[:200]}"
+        reason = f"{type(err).__name__}: {one_line(err)[:200]}"
         _release_quietly(err)
         if mujoco:
             gl = os.environ.get("MUJOCO_GL")

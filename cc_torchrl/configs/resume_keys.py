@@ -6,6 +6,8 @@ The standard library only, so that the command line answers at once.
 
 from __future__ import annotations
 
+from cc_torchrl._words import and_join
+
 __all__ = ["RESUME_FREE", "is_free", "free_text"]
 
 #: The keys a resumed run may change: the settings that no saved state depends on. A key names itself and every
@@ -37,10 +39,6 @@ def _said(key: str) -> str:
     return "the budget" if key == "env.default_frames" else key
 
 
-def _and(words: list[str]) -> str:
-    return ", ".join(words[:-1]) + " and " + words[-1] if len(words) > 1 else "".join(words)
-
-
 def free_text(free: tuple[str, ...] = RESUME_FREE) -> str:
     """What a resume may change, in words: the dotted keys of ``free`` one by one, then its whole groups as
     settings (``resume`` itself is left out).
@@ -51,5 +49,5 @@ def free_text(free: tuple[str, ...] = RESUME_FREE) -> str:
     """
     leaves = list(dict.fromkeys(_said(key) for key in free if "." in key))
     groups = [key for key in free if "." not in key and key != "resume"]
-    settings = [f"the {_and(groups)} settings"] if groups else []
-    return f"on resume only {_and(leaves + settings)} may change"
+    settings = [f"the {and_join(groups)} settings"] if groups else []
+    return f"on resume only {and_join(leaves + settings)} may change"

@@ -32,6 +32,8 @@ from torchrl.envs import (
     TransformedEnv,
 )
 
+from cc_torchrl._words import one_line
+
 __all__ = [
     "EnvError", "VECTORIZATION", "env_spec", "check_env", "make_env", "observation_stats", "observation_dim",
     "action_scale",
@@ -45,10 +47,6 @@ VECTORIZATION = ("sync", "async", "serial", "parallel")
 
 class EnvError(ValueError):
     """An environment that the pipeline cannot train on; the message names it and its space."""
-
-
-def _one_line(text: str) -> str:
-    return " ".join(str(text).split())
 
 
 def env_spec(name: str) -> gym.envs.registration.EnvSpec:
@@ -71,19 +69,19 @@ def env_spec(name: str) -> gym.envs.registration.EnvSpec:
             _import_env_module(module)
         except ImportError as err:
             raise EnvError(
-                f"env.name={name!r} is not a registered gymnasium environment ({_one_line(err)}); expected a "
+                f"env.name={name!r} is not a registered gymnasium environment ({one_line(err)}); expected a "
                 "gymnasium id such as 'Pendulum-v1' or 'my_package.envs:MyEnv-v0'."
             ) from None
         except Exception as err:  # noqa: BLE001 - a relative name, or a module that raises on import
             raise EnvError(
                 f"env.name={name!r} names module {module!r}, whose import failed ({type(err).__name__}: "
-                f"{_one_line(err)[:200]}); expected an importable module path such as 'my_package.envs'."
+                f"{one_line(err)[:200]}); expected an importable module path such as 'my_package.envs'."
             ) from None
     try:
         spec = gym.spec(env_id)
     except gym.error.Error as err:
         raise EnvError(
-            f"env.name={name!r} is not a registered gymnasium environment ({_one_line(err)}); expected a "
+            f"env.name={name!r} is not a registered gymnasium environment ({one_line(err)}); expected a "
             "gymnasium id such as 'Pendulum-v1' or 'my_package.envs:MyEnv-v0'."
         ) from None
     if "mujoco" in str(spec.entry_point):  # before the model compiles: its warnings go through logging
@@ -120,18 +118,18 @@ def _check_spaces(name: str, action_space: gym.Space, observation_space: gym.Spa
     )
     if not bounded:
         raise EnvError(
-            f"env.name={name!r} has action space {_one_line(action_space)}; expected a bounded continuous "
+            f"env.name={name!r} has action space {one_line(action_space)}; expected a bounded continuous "
             "gymnasium Box (float, finite low < high in every dimension)."
         )
     if len(action_space.shape) != 1:
         raise EnvError(
-            f"env.name={name!r} has action space {_one_line(action_space)}; expected a flat (one-dimensional) "
+            f"env.name={name!r} has action space {one_line(action_space)}; expected a flat (one-dimensional) "
             "bounded continuous gymnasium Box."
         )
     if (not isinstance(observation_space, box) or len(observation_space.shape) != 1
             or not np.issubdtype(observation_space.dtype, np.floating)):
         raise EnvError(
-            f"env.name={name!r} has observation space {_one_line(observation_space)}; expected a flat float gymnasium "
+            f"env.name={name!r} has observation space {one_line(observation_space)}; expected a flat float gymnasium "
             "Box (one float vector per step)."
         )
 
@@ -154,7 +152,7 @@ def check_env(name: str) -> None:
     try:
         env = gym.make(spec, disable_env_checker=True)
     except Exception as err:  # noqa: BLE001 - any failure to build is the environment's, named with its cause
-        raise EnvError(f"env.name={name!r} could not be created ({type(err).__name__}: {_one_line(err)}).") from None
+        raise EnvError(f"env.name={name!r} could not be created ({type(err).__name__}: {one_line(err)}).") from None
     try:
         _check_spaces(name, env.action_space, env.observation_space)
     finally:

@@ -33,6 +33,8 @@ from pathlib import Path
 import torch
 from tensordict import TensorDict
 
+from cc_torchrl._words import one_line
+
 __all__ = [
     "save_checkpoint", "latest_checkpoint", "intact_checkpoint", "verify_checkpoint", "load_checkpoint",
     "read_state", "save_best", "best_checkpoint", "read_manifest", "remove_best", "CheckpointDamaged",
@@ -362,7 +364,7 @@ def read_state(path: Path, map_location=None) -> dict:
     try:
         return torch.load(Path(path) / "state.pt", weights_only=True, map_location=map_location)
     except (pickle.UnpicklingError, RuntimeError, EOFError, ValueError, OSError) as err:
-        reason = " ".join(str(err).split())[:200]
+        reason = one_line(err)[:200]
         raise CheckpointDamaged(f"state.pt does not load as plain tensors and values ({type(err).__name__}: "
                                 f"{reason})") from None
 

@@ -20,12 +20,10 @@ import gymnasium as gym
 import torch
 from tensordict import TensorDictBase
 
+from cc_torchrl._words import one_line
+
 __all__ = ["NonFiniteDataError", "EnvCrashError", "WorkerDiedError", "RayActorDied", "OutputError", "find_non_finite",
            "env_call", "WorkerEnvGuard", "worker_env_error"]
-
-
-def one_line(text) -> str:
-    return " ".join(str(text).split())
 
 
 def _kept(checkpoint: str | None, emergency: bool) -> str:

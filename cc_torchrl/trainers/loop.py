@@ -41,6 +41,7 @@ import torch
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import InitTracker
 
+from cc_torchrl._words import one_line
 from cc_torchrl.algorithms import spec_named
 from cc_torchrl.configs.devices import resolve_device
 from cc_torchrl.configs.errors import ConfigError
@@ -544,7 +545,7 @@ def train(cfg: DictConfig, run_dir: str | Path) -> dict:
             load_checkpoint(resume_from, buffer)
         except (CheckpointDamaged, OSError, ValueError, KeyError, RuntimeError) as err:
             raise ConfigError(f"resume=true but the replay buffer of {resume_from} cannot be loaded "
-                              f"({type(err).__name__}: {' '.join(str(err).split())[:200]}); expected a checkpoint "
+                              f"({type(err).__name__}: {one_line(err)[:200]}); expected a checkpoint "
                               "cc-train wrote with the same replay settings (or resume=false).") from None
         state.load_state_dict(saved)
         if cfg.logger.name == "csv":

@@ -19,9 +19,7 @@ from docutils.statemachine import StringList
 from sphinx.application import Sphinx
 from sphinx.util.docutils import SphinxDirective
 
-
-def _and(words: list[str]) -> str:
-    return ", ".join(words[:-1]) + " and " + words[-1] if len(words) > 1 else "".join(words)
+from cc_torchrl._words import and_join
 
 
 def free_bullets() -> list[str]:
@@ -41,11 +39,11 @@ def free_bullets() -> list[str]:
             whole.append(f"``{key}``")
         else:
             run_wide.append(f"``{key}``")
-    bullets = [_and(keys) for keys in single.values()]
+    bullets = [and_join(keys) for keys in single.values()]
     if whole:
-        bullets.append(f"every key under {_and(whole)}")
+        bullets.append(f"every key under {and_join(whole)}")
     if run_wide:
-        bullets.append(_and(run_wide))
+        bullets.append(and_join(run_wide))
     return bullets
 
 
