@@ -30,7 +30,10 @@ frames per second (mean over seeds). With one seed there is no interval, and the
 A run with nothing to report yet is skipped, with one line on stderr naming it and why, and the
 report says how many were skipped: a run without ``summary.json`` (unfinished: still running,
 stopped or killed; or failed, with the exit status its sweep recorded) and a run without
-evaluations (``eval.episodes=0``). ``--strict`` refuses them instead.
+evaluations (``eval.episodes=0``). ``--strict`` refuses them instead. With ``--unfinished``, a run
+without ``summary.json`` whose sweep recorded no failure (stopped or killed, or still running) is
+reported from its CSV evaluation log instead, to its last evaluation, and marked as unfinished
+("(unfinished)" beside its seed).
 
 Exit status: 0 when the report is written; 2 for bad input (no runs found, nothing left once the
 unfinished runs are skipped, runs of different environments without ``--force``, a corrupt
@@ -51,6 +54,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from cc_torchrl._dotted import flatten
+from cc_torchrl._words import one_line
 
 __all__ = ["ReportError", "UnfinishedRun", "ReportedRun", "Group", "find_runs", "load_run", "group_runs",
            "markdown_report", "draw_groups", "plot_groups", "main"]
@@ -65,6 +69,8 @@ BOOTSTRAP_SEED = 0
 IGNORED_KEYS = frozenset({"seed", "resume"})
 #: the evaluation curve that the CSV logger writes, relative to a run directory
 CURVE_CSV = Path("logs") / "scalars" / "eval" / "return_mean.csv"
+#: the training frames per second, logged every ``logger.every`` frames (an unfinished run's last one is reported)
+FPS_CSV = Path("logs") / "scalars" / "train" / "fps.csv"
 
 NO_VALUE = "—"  # shown where a number is undefined (one seed's interval, fewer than 3 seeds' IQM)
 _ABSENT = object()  # a key that a run's config does not have (e.g. loss.policy_noise of SAC)
@@ -93,12 +99,15 @@ class ReportedRun:
         summary: ``summary.json`` as written by the training loop.
         curve: ``(frames, evaluation return)`` pairs, from the CSV log; the final point alone
             when the run logged no CSV (``logger`` other than ``csv``).
+        finished: ``False`` for a run without ``summary.json`` reported from its logs (``--unfinished``):
+            its ``summary`` is made from them, to its last evaluation.
     """
 
     path: Path
     config: dict
     summary: dict
     curve: tuple[tuple[int, float], ...]
+    finished: bool = True
 
     @property
     def seed(self) -> int:
@@ -208,14 +217,20 @@ _SUMMARY_FIELDS = {
 }
 
 
-def _why_unfinished(run_dir: Path) -> str:
-    """Why a run has no ``summary.json``: the exit status its sweep recorded, if it failed."""
+def _sweep_exit(run_dir: Path) -> int | None:
+    """The exit status that a sweep recorded for the job of ``run_dir`` (``None``: no record)."""
     job = run_dir.parent / ".jobs" / f"{run_dir.name}.json"  # cc-train's record of a sweep's job
     try:
         code = json.loads(job.read_text()).get("code")
     except (OSError, ValueError, AttributeError):
-        code = None
-    if isinstance(code, int) and code != 0:
+        return None
+    return code if isinstance(code, int) else None
+
+
+def _why_unfinished(run_dir: Path) -> str:
+    """Why a run has no ``summary.json``: the exit status its sweep recorded, if it failed."""
+    code = _sweep_exit(run_dir)
+    if code:
         return f"failed with exit {code}"
     return "unfinished (no summary.json: still running, stopped or killed; resume=true finishes it)"
 
@@ -253,7 +268,7 @@ def _read_config(path: Path) -> dict:
     try:
         config = yaml.safe_load(path.read_text())
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as err:
-        raise ReportError(f"{where}: unreadable ({' '.join(str(err).split())}); {expected}.") from err
+        raise ReportError(f"{where}: unreadable ({one_line(err)}); {expected}.") from err
     if not isinstance(config, dict):
         raise ReportError(f"{where}: holds a {type(config).__name__}, not a mapping; {expected}.")
     return flatten(config)
@@ -274,19 +289,47 @@ def _read_curve(path: Path) -> list[tuple[int, float]]:
     return sorted(points.items())
 
 
-def load_run(path: str | Path) -> ReportedRun:
+def _summary_from_logs(path: Path, config: dict, curve: list[tuple[int, float]], reason: str) -> dict:
+    """The summary fields cc-report reads, for an unfinished run: its last evaluation, its best one, and its
+    last logged frames per second."""
+    if not curve:
+        raise UnfinishedRun(path, f"{reason}; no evaluation in its logs ({CURVE_CSV.as_posix()}) to report from",
+                            f"{_shown(path / 'summary.json')}: missing (the run did not finish?), and no evaluation "
+                            f"in {CURVE_CSV.as_posix()}; expected a finished run or one that logged evaluations "
+                            "with logger=csv.")
+    for key, accepts, what in (("seed", _SUMMARY_FIELDS["seed"][0], "an integer"),
+                               ("env.name", _SUMMARY_FIELDS["env"][0], "an environment id")):
+        if not accepts(config.get(key)):
+            raise ReportError(f"{_shown(path / '.hydra' / 'config.yaml')}: {key}={config.get(key)!r}; expected "
+                              f"{what}, as in the resolved config that Hydra saves with every run.")
+    fps = _read_curve(path / FPS_CSV) if (path / FPS_CSV).is_file() else []
+    return {"frames": curve[-1][0], "seed": config["seed"], "env": config["env.name"],
+            "eval_return_mean": curve[-1][1], "best_eval_return": max(r for _, r in curve),
+            "fps": fps[-1][1] if fps else None}
+
+
+def load_run(path: str | Path, unfinished: bool = False) -> ReportedRun:
     """Read one run directory: its summary, its resolved config, its evaluation curve.
 
+    Args:
+        path: the run directory.
+        unfinished: report a run without ``summary.json`` whose sweep recorded no failure from its CSV
+            evaluation log, to its last evaluation (``ReportedRun.finished`` is then ``False``).
+
     Raises:
-        UnfinishedRun: no ``summary.json`` (the run is unfinished or failed), or no evaluation
-            (``eval.episodes=0``).
+        UnfinishedRun: no ``summary.json`` (the run is unfinished or failed; with ``unfinished``, a failed
+            one, or one with no evaluation logged), or no evaluation (``eval.episodes=0``).
         ReportError: a corrupt ``summary.json``, a missing or corrupt ``.hydra/config.yaml``.
     """
     path = Path(path)
-    summary = _read_summary(path / "summary.json")
+    from_logs = unfinished and not (path / "summary.json").is_file() and not _sweep_exit(path)
+    summary = None if from_logs else _read_summary(path / "summary.json")
     config = _read_config(path / ".hydra" / "config.yaml")
     csv = path / CURVE_CSV
     curve = [(f, r) for f, r in _read_curve(csv) if math.isfinite(r)] if csv.is_file() else []
+    if from_logs:
+        summary = _summary_from_logs(path, config, curve, _why_unfinished(path))
+        return ReportedRun(path, config, summary, tuple(curve), finished=False)
     final = summary["eval_return_mean"]
     if final is None or not math.isfinite(final):
         episodes = config.get("eval.episodes", "?")
@@ -443,7 +486,7 @@ def _table(keys: Sequence[str], groups: Sequence[Group]) -> list[str]:
         best, best_ci = _mean_ci([r.summary["best_eval_return"] for r in group.runs])
         fps = [r.summary["fps"] for r in group.runs if r.summary["fps"] is not None]
         row = [*(_text(group.values[k]) for k in keys),
-               ", ".join(str(s) for s in group.seeds),
+               ", ".join(f"{r.seed}{'' if r.finished else ' (unfinished)'}" for r in group.runs),
                _num(final), _interval(final_ci), _num(best), _interval(best_ci),
                _num(_iqm([r.summary["eval_return_mean"] for r in group.runs])),
                _range([r.summary["frames"] for r in group.runs]),
@@ -480,6 +523,11 @@ def markdown_report(keys: Sequence[str], groups: Sequence[Group], plot: str | No
     if skipped:
         listed = "; ".join(f"{_shown(run.path)}: {run.reason}" for run in skipped)
         lines += [f"Skipped {_plural(len(skipped), 'run')} with nothing to report: {listed}.", ""]
+    unfinished = [run for run in runs if not run.finished]
+    if unfinished:
+        listed = ", ".join(f"{_shown(run.path)} (frame {run.summary['frames']})" for run in unfinished)
+        lines += [f"Unfinished (no summary.json), reported from {'its' if len(unfinished) == 1 else 'their'} "
+                  f"evaluation log to the last evaluation: {listed}.", ""]
     lines += _table(keys, groups)
     lines += ["", f"Final and best return: each run's final and best evaluation return (mean over its evaluation "
               f"episodes), averaged over the group's seeds; CI: {CONFIDENCE:.0%} percentile-bootstrap confidence "
@@ -557,6 +605,9 @@ def _parser() -> argparse.ArgumentParser:
                              "itself a run, else in the current directory)")
     parser.add_argument("--plot", metavar="FILE", help="the learning-curve PNG (default: report.png beside the table)")
     parser.add_argument("--force", action="store_true", help="compare runs of different environments")
+    parser.add_argument("--unfinished", action="store_true",
+                        help="report the runs without summary.json that did not fail (stopped, killed, running) "
+                             "from their evaluation logs, to their last evaluation, marked '(unfinished)'")
     parser.add_argument("--strict", action="store_true",
                         help="refuse runs with nothing to report (unfinished, failed, no evaluation) instead of "
                              "skipping them")
@@ -570,7 +621,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         runs, skipped = [], []
         for path in find_runs(args.paths):
             try:
-                runs.append(load_run(path))
+                runs.append(load_run(path, unfinished=args.unfinished))
+                if not runs[-1].finished:
+                    print(f"cc-report: {_shown(path)} is unfinished: reported from its evaluation log, to frame "
+                          f"{runs[-1].summary['frames']}", file=sys.stderr, flush=True)
             except UnfinishedRun as err:
                 if args.strict:
                     raise
@@ -599,7 +653,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         text = markdown_report(keys, groups, os.path.relpath(plot.resolve(), table.resolve().parent), skipped)
         table.write_text(text)
     except ReportError as err:
-        print(f"cc-report: error: {' '.join(str(err).split())}", file=sys.stderr, flush=True)
+        print(f"cc-report: error: {one_line(err)}", file=sys.stderr, flush=True)
         return 2
     except OSError as err:  # an output that cannot be written
         print(f"cc-report: error: {err}; expected writable output paths (--table, --plot).", file=sys.stderr)

@@ -286,6 +286,59 @@ def test_strict_refuses_a_run_with_nothing_to_report(tmp_path, capsys, case):
     assert not (tmp_path / "s" / "report.md").exists()
 
 
+def test_unfinished_runs_are_reported_from_their_logs_and_marked(tmp_path, capsys):
+    """--unfinished: a run without summary.json (killed) is reported to its last logged evaluation; a failed
+    run and an unfinished run with no evaluation logged are still skipped, each named."""
+    for seed in range(3):
+        fake_run(tmp_path / "s" / str(seed), seed, final=-100.0 - seed)
+    killed = tmp_path / "s" / "1"
+    (killed / "summary.json").unlink()
+    (killed / "logs/scalars/eval/return_mean.csv").write_text("1000,-150.0\n2000,-120.0\n2000,-118.0\n")
+    (killed / "logs/scalars/train").mkdir(parents=True)
+    (killed / "logs/scalars/train/fps.csv").write_text("1000,450.0\n2000,400.0\n")
+    fake_run(tmp_path / "s" / "3", 3)
+    _failed_in_a_sweep(tmp_path / "s" / "3")
+    fake_run(tmp_path / "s" / "4", 4, curve=[])
+    (tmp_path / "s" / "4" / "summary.json").unlink()
+
+    status, out, err = report(capsys, tmp_path / "s", "--unfinished")
+    assert status == 0, err
+    name = os.path.join("s", "1")
+    lines = err.strip().splitlines()
+    assert lines[0].startswith("cc-report: ") and lines[0].endswith(
+        f"{name} is unfinished: reported from its evaluation log, to frame 2000"), err
+    assert f"{os.path.join('s', '3')}: failed with exit 3" in lines[1], err
+    assert f"{os.path.join('s', '4')}: unfinished (no summary.json" in lines[2] and "no evaluation in its logs" in lines[2]
+    assert lines[-1].endswith("(2 runs skipped)") and len(lines) == 4, err
+    (row,) = table_rows(out)
+    assert row["seeds"] == "0, 1 (unfinished), 2", row
+    # run 1: its last evaluation (the last row of a step wins), its best, its last logged frames per second
+    assert row["final return"] == f"{statistics.fmean([-100.0, -118.0, -102.0]):.1f}"
+    assert row["best return"] == f"{statistics.fmean([-100.0, -118.0, -102.0]):.1f}"
+    assert row["frames"] == "2000–3000" and row["frames/s"] == f"{statistics.fmean([500.0, 400.0, 500.0]):.0f}"
+    assert "Unfinished (no summary.json), reported from its evaluation log to the last evaluation: " in out
+    assert f"{name} (frame 2000)." in out
+
+    status, out, err = report(capsys, tmp_path / "s")  # without --unfinished: skipped, as before
+    assert status == 0 and table_rows(out)[0]["seeds"] == "0, 2", err
+
+
+def test_a_killed_real_run_is_reported_from_its_logs(sweep, tmp_path, capsys):
+    """A real run's logs, its summary.json gone as when the process is killed after its last evaluation."""
+    import shutil
+
+    run = shutil.copytree(sweep / "0", tmp_path / "killed")
+    summary = json.loads((run / "summary.json").read_text())
+    (run / "summary.json").unlink()
+    status, out, err = report(capsys, run, "--unfinished", "--table", tmp_path / "r.md")
+    assert status == 0, err
+    (row,) = table_rows(out)
+    assert row["seeds"] == "0 (unfinished)" and row["frames"] == str(summary["frames"]), row
+    assert row["final return"] == f"{summary['eval_return_mean']:.1f}", (row, summary)
+    fps = (run / "logs/scalars/train/fps.csv").read_text().split()
+    assert row["frames/s"] == (f"{float(fps[-1].split(',')[1]):.0f}" if fps else "—"), row
+
+
 def test_nothing_left_once_skipped(tmp_path, capsys):
     fake_run(tmp_path / "s" / "0", 0)
     (tmp_path / "s" / "0" / "summary.json").unlink()
