@@ -201,6 +201,30 @@ def test_a_signal_in_the_interpreter_s_last_tear_down_leaves_the_command_s_statu
     assert result.stdout == "the run is done"
 
 
+def test_a_signal_while_a_later_exit_handler_waits_still_ends_the_process_with_the_command_s_status():
+    """The tear-down's SIGTERM is ignored only after the last exit handler: one that waits (multiprocessing's
+    join of a worker that does not exit) still ends at once on SIGTERM, with the command's status."""
+    import sys
+
+    code = ("import multiprocessing, time\n"
+            "from cc_torchrl.trainers.signals import exit_on_signal\n"
+            "worker = multiprocessing.get_context('fork').Process(target=time.sleep, args=(60,))\n"
+            "worker.start()\n"  # not a daemon: multiprocessing's exit handler joins it
+            "exit_on_signal(0)\n"
+            "print(worker.pid, flush=True)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    worker = int(proc.stdout.readline())
+    try:
+        time.sleep(1.0)  # in the exit handler's join by now
+        assert proc.poll() is None, "the exit handler should be waiting for the worker"
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0, proc.stderr.read()[-2000:]
+    finally:
+        os.kill(worker, signal.SIGKILL)
+        proc.kill()
+        proc.communicate()
+
+
 def test_a_second_signal_ends_the_process_at_once_with_128_plus_its_number():
     import sys
 
