@@ -2,7 +2,7 @@
 sweep's job records and a run's own files under ``.hydra/``.
 
 What the callbacks learn for the task function and for the command's end lives on one
-:class:`Invocation`, which :func:`cc_torchrl.train.main` creates and makes current while it runs: a resumed
+:class:`Invocation`, which :func:`cc_torchrl.hydra_app.run_command` creates and makes current while it runs: a resumed
 run's earlier ``.hydra/`` files (``ResumeRecord``) and where the sweep's jobs leave their outcome
 (``SweepReport``). Hydra and OmegaConf only: no torch.
 """
@@ -52,7 +52,7 @@ def report_line(message: str, *, file_too: bool = True) -> None:
 class Invocation:
     """One ``cc-train`` command's record: what its callbacks learn for its task function and for its end.
 
-    :func:`cc_torchrl.train.main` creates one and makes it current (:meth:`active`) while it runs; a run that
+    :func:`cc_torchrl.hydra_app.run_command` creates one and makes it current (:meth:`active`) while it runs; a run that
     Hydra starts some other way (the task function called by itself) gets one of its own on first use
     (:meth:`current`). Nothing of one command reaches the next.
     """

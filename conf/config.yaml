@@ -15,6 +15,8 @@ defaults:
 
 hydra:
   job:
+    # the job's name (its log, <run dir>/train.log), as the entry point's module, not the task function's
+    name: train
     chdir: false
   hydra_logging:
     loggers:

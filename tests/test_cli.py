@@ -232,7 +232,7 @@ def test_a_local_environment_module_with_the_cc_train_script(tmp_path):
 def test_each_cc_train_command_keeps_its_records_on_its_own_invocation(monkeypatch):
     """main() makes one Invocation current while it runs (the callbacks and the task function read it) and
     leaves none behind: a second command in the same process starts from empty resume and sweep records."""
-    from cc_torchrl import train
+    from cc_torchrl import hydra_app, train
     from cc_torchrl.run_records import Invocation
 
     seen = []
@@ -243,7 +243,7 @@ def test_each_cc_train_command_keeps_its_records_on_its_own_invocation(monkeypat
         invocation.previous["config.yaml"], invocation.sweep_jobs = "seed: 0\n", Path("nowhere")
         seen.append(invocation)
 
-    monkeypatch.setattr(train, "train_task", task)
+    monkeypatch.setattr(hydra_app, "train_task", task)
     monkeypatch.setattr(sys, "argv", ["cc-train"])
     monkeypatch.setenv("CC_TRAIN_FULL_ERROR", "0")  # main() sets it for the processes it starts
     train.main()

@@ -165,6 +165,30 @@ def test_sigterm_and_sigint_write_a_final_checkpoint_and_exit_cleanly(tmp_path, 
     assert not (run / "summary.json").exists(), "an interrupted run is not a finished one"
 
 
+def test_a_sigterm_while_cc_train_imports_its_command_line_stops_the_run_at_frame_0(tmp_path):
+    """main() installs the handlers before it imports Hydra, the schemas and the pipeline (about 0.15 s; before,
+    a signal then killed the process with -15 and nothing written): the signal stops the run at its first check,
+    with a checkpoint of frame 0 that a resume continues."""
+    run = tmp_path / "run"
+    args = [*tiny(["collector.total_frames=150", "eval.episodes=0"], "td3"), f"hydra.run.dir={run}"]
+    code = ("import builtins, os, signal, sys\n"
+            "from cc_torchrl.train import main\n"
+            "real_import = builtins.__import__\n"
+            "def signalling_import(name, *args, **kwargs):\n"  # the signal as main() imports the command line
+            "    if name == 'cc_torchrl.hydra_app':\n"
+            "        os.kill(os.getpid(), signal.SIGTERM)\n"
+            "    return real_import(name, *args, **kwargs)\n"
+            "builtins.__import__ = signalling_import\n"
+            f"sys.argv = ['cc-train', *{args!r}]\n"
+            "main()\n")
+    result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=cli_env(), capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert re.search(r"cc-train: stopped by SIGTERM at frame 0; checkpoint written to (\S+);", result.stderr), \
+        result.stderr[-3000:]
+    assert read_state(latest_checkpoint(run))["frames"] == 0 and not (run / "summary.json").exists()
+
+
 @pytest.mark.parametrize("sig, status", [(signal.SIGTERM, 0), (signal.SIGINT, 130), (signal.SIGTERM, 2)])
 def test_a_signal_after_the_command_is_over_ends_the_process_with_the_command_s_status(sig, status):
     """The interpreter's clean-up after a run takes a second or two; a signal then (a scheduler's, as the run
