@@ -30,6 +30,8 @@ function :func:`train_task`, ``--help``'s :func:`help_text`) is :mod:`cc_torchrl
 
 from __future__ import annotations
 
+import os
+
 from cc_torchrl._lazy import lazy_exports
 
 __all__ = ["main", "train_task", "help_text"]
@@ -45,15 +47,20 @@ def main() -> None:
     module docstring); ``HYDRA_FULL_ERROR=1`` shows the whole error instead."""
     from cc_torchrl.trainers.signals import StopSignals, exit_on_signal  # the standard library only
 
-    try:
-        with StopSignals():  # first: a signal while Hydra, the schemas and the pipeline are imported stops the run
+    # this process's SIGTERM is cc-train's: Ray's C++ core (collector=ray) would install absl's failure-signal
+    # handler on it as Ray starts and put the default action back as Ray shuts down, and a SIGTERM then killed
+    # the run (-15) before its checkpoint or summary. Ray reads its switch when it is imported; its actors
+    # inherit it (a crashed actor is still reported, without absl's stack trace).
+    os.environ.setdefault("RAY_DISABLE_FAILURE_SIGNAL_HANDLER", "1")
+    with StopSignals():  # first: a signal while Hydra, the schemas and the pipeline are imported stops the run
+        try:
             from cc_torchrl.hydra_app import run_command
 
             run_command()
-    except SystemExit as done:  # a signal during the clean-up that follows ends the process with this status
-        exit_on_signal(done.code if isinstance(done.code, int) else 0 if done.code is None else 1)
-        raise
-    exit_on_signal(0)
+        except SystemExit as done:  # a signal during the clean-up that follows ends the process with this status
+            exit_on_signal(done.code if isinstance(done.code, int) else 0 if done.code is None else 1)
+            raise
+        exit_on_signal(0)  # (before the handlers above are let go: no moment at the default action between)
 
 
 if __name__ == "__main__":  # python -m cc_torchrl.train: the module's one copy, as cc-train has it

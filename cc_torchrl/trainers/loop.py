@@ -427,14 +427,7 @@ class TrainingRun:
                     proc.kill()
         # stopping on a signal or a dead worker: a straggling worker is terminated after a few seconds
         quick = dead or self.stop.signum is not None
-        if not self.ray:
-            shutdown_collector(self.collector, timeout=SIGNAL_SHUTDOWN_S if quick else None)
-            return
-        # Ray's shutdown leaves SIGTERM at its default action (a signal then killed the run with -15 before its
-        # summary): the signals wait, blocked, until this run's handlers are back
-        with hold_stop_signals():
-            shutdown_collector(self.collector)
-            self.stop.claim()
+        shutdown_collector(self.collector, timeout=SIGNAL_SHUTDOWN_S if quick else None)
 
     def _last_return(self) -> float | None:
         return self.state.curve[-1][1] if self.state.curve else None

@@ -39,7 +39,8 @@ class TrainingInterrupted(Exception):
 
 
 class StopSignals:
-    """While active, SIGTERM and SIGINT only set ``signum``; the loop stops between updates.
+    """While active, SIGTERM and SIGINT only set ``signum``; the loop stops between updates. On leaving, the
+    handlers from before are put back, except where another was installed meanwhile.
 
     A second signal, of either kind, ends the process at once (:meth:`force`). Entering an active
     instance again is a no-op, and :meth:`current` returns the active one: ``cc-train`` enters one
@@ -106,7 +107,8 @@ class StopSignals:
         if self._depth:
             return
         for sig, handler in self._previous.items():
-            signal.signal(sig, handler)
+            if signal.getsignal(sig) == self._handle:  # not one installed since (exit_on_signal's)
+                signal.signal(sig, handler)
         self._previous.clear()
         if StopSignals._active is self:
             StopSignals._active = None

@@ -138,6 +138,33 @@ STOPS = [
 ]
 
 
+#: ``cc-train <args>`` (its main()) with a thread that reads the kernel's SIGTERM action (sigaction(2): Python's
+#: ``signal.getsignal`` knows only what Python installed) from main()'s handlers on to the process's end, and says
+#: at exit if it was ever the default action: a library that took SIGTERM over (Ray's C++ core did, as Ray
+#: started and as it shut down, and a SIGTERM then killed the run with -15)
+WATCHED_CC_TRAIN = """
+import atexit, ctypes, sys, threading, time
+libc = ctypes.CDLL(None)
+def action():
+    buffer = ctypes.create_string_buffer(512)  # a struct sigaction, whose first field is the handler
+    libc.sigaction(15, None, buffer)
+    return ctypes.c_void_p.from_buffer(buffer).value or 0
+seen = {"installed": False, "default": 0}
+def watch():
+    while True:
+        if action():
+            seen["installed"] = True
+        elif seen["installed"]:
+            seen["default"] += 1
+        time.sleep(0.002)
+threading.Thread(target=watch, daemon=True).start()
+from cc_torchrl.train import main
+atexit.register(lambda: seen["default"] and print(f"watch: SIGTERM at the default action {seen['default']} times",
+                                                  file=sys.stderr))
+main()
+"""
+
+
 @pytest.mark.parametrize("sig, status, collector, group", STOPS,
                          ids=["SIGTERM", "SIGINT", "SIGINT-multi_sync", "SIGINT-async", "SIGTERM-async", "SIGINT-ray",
                               "SIGTERM-ray"])
@@ -145,13 +172,14 @@ def test_sigterm_and_sigint_write_a_final_checkpoint_and_exit_cleanly(tmp_path, 
     run = tmp_path / "run"
     args = [*tiny([f"collector={collector}", "collector.total_frames=3000", "checkpoint.every=200",
                    "eval.episodes=0"], "td3"), f"hydra.run.dir={run}"]
-    proc = subprocess.Popen(cc_train_cmd(*args), cwd=tmp_path, env=cli_env(), stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = subprocess.Popen([sys.executable, "-c", WATCHED_CC_TRAIN, *args], cwd=tmp_path, env=cli_env(),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
     wait_for_checkpoint(run, proc)
     (os.killpg if group else os.kill)(proc.pid, sig)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == status, err[-3000:]
     assert "Traceback" not in out + err
+    assert "watch: SIGTERM at the default action" not in err, err[-3000:]
     lines = [line for line in err.splitlines() if line.startswith("cc-train")]
     assert len(lines) == 1, err[-3000:]
     if collector == "sync":  # (torchrl's workers warn about a future default of theirs)

@@ -5,8 +5,6 @@ everywhere.
 """
 
 import importlib.util
-import os
-import signal
 
 import pytest
 import torch
@@ -16,7 +14,6 @@ from cc_torchrl.configs import ConfigError, validate
 from cc_torchrl.data import make_collector
 from cc_torchrl.trainers.checkpoint import latest_checkpoint, read_state
 from cc_torchrl.trainers.faults import EnvCrashError
-from cc_torchrl.trainers.signals import StopSignals
 from tests.conftest import compose_config, tiny
 
 
@@ -111,29 +108,12 @@ def test_ray_collector_trains_its_actors_get_the_pushed_weights_and_the_run_resu
     assert not ray.is_initialized()
 
     monkeypatch.undo()
-    with StopSignals() as stop:  # as cc-train runs it: its handlers active from the start
-        summary = loop.train(compose_config(tiny(["collector=ray", "collector.num_workers=1", "collector.sync_every=20",
-                                                  "eval.episodes=0", "collector.total_frames=450", "resume=true"],
-                                                 "td3")), tmp_path)
-        # Ray's shutdown left SIGTERM at its default action, so that a signal before the summary killed the run;
-        # the run's handlers are back once the collector is shut down
-        assert kernel_handler(signal.SIGTERM) not in (signal.SIG_DFL, signal.SIG_IGN)
-        os.kill(os.getpid(), signal.SIGTERM)
-        assert stop.signum == signal.SIGTERM
+    summary = loop.train(compose_config(tiny(["collector=ray", "collector.num_workers=1", "collector.sync_every=20",
+                                              "eval.episodes=0", "collector.total_frames=450", "resume=true"], "td3")),
+                         tmp_path)
     assert summary["frames"] == 450 and summary["resumed_from_frames"] == 300
     assert read_state(latest_checkpoint(tmp_path))["update"]["num_updates"] == 350  # 200, then 50 per batch
     assert not ray.is_initialized()
-
-
-def kernel_handler(sig: int) -> int:
-    """What the kernel runs for ``sig``, read with sigaction(2) (Python's ``signal.getsignal`` only knows what
-    Python installed): 0 for the default action, 1 for ignore, else the handler's address."""
-    import ctypes
-
-    libc = ctypes.CDLL(None, use_errno=True)
-    action = ctypes.create_string_buffer(512)  # a struct sigaction, whose first field is the handler
-    assert libc.sigaction(int(sig), None, action) == 0, ctypes.get_errno()
-    return ctypes.c_void_p.from_buffer(action).value or 0
 
 
 def test_an_environment_that_raises_in_a_ray_actor_is_named_in_one_line(ray, tmp_path):
