@@ -147,7 +147,7 @@ def markdown(rows: list[dict], args) -> str:
     failed = [r for r in rows if not r["ok"]]
     if failed:
         lines += ["", "Trials that failed a check:", ""]
-        lines += [f"- {r['setting']} at {r['delay_s']} s: {json.dumps({k: v for k, v in r.items() if k != 'ok'})}"
+        lines += [f"- {r['setting']} at {r['delay_s']} s: `{json.dumps({k: v for k, v in r.items() if k != 'ok'})}`"
                   for r in failed]
     return "\n".join(lines) + "\n"
 
