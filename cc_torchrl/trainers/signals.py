@@ -121,6 +121,10 @@ def _flush_outputs() -> None:
             stream.flush()
 
 
+#: whether :func:`exit_on_signal` has run: the command's status is decided
+_status_decided = False
+
+
 def exit_on_signal(status: int) -> None:
     """The command is over, its files written and its exit status decided: from here to the process's end,
     SIGTERM and SIGINT end it at once with that ``status``.
@@ -140,9 +144,6 @@ def exit_on_signal(status: int) -> None:
         signal.signal(sig, handler)
     global _status_decided
     _status_decided = True
-
-
-_status_decided = False
 
 
 @atexit.register  # at import, before torch's and the collectors' own: so it runs after them, the last exit handler

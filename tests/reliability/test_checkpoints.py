@@ -196,7 +196,7 @@ def test_sigterm_and_sigint_write_a_final_checkpoint_and_exit_cleanly(tmp_path, 
 def test_a_sigterm_while_cc_train_imports_its_command_line_stops_the_run_at_frame_0(tmp_path):
     """main() installs the handlers before it imports Hydra, the schemas and the pipeline (about 0.15 s; before,
     a signal then killed the process with -15 and nothing written): the signal stops the run at its first check,
-    with a checkpoint of frame 0 that a resume continues."""
+    with a checkpoint of frame 0."""
     run = tmp_path / "run"
     args = [*tiny(["collector.total_frames=150", "eval.episodes=0"], "td3"), f"hydra.run.dir={run}"]
     code = ("import builtins, os, signal, sys\n"
@@ -221,8 +221,6 @@ def test_a_sigterm_while_cc_train_imports_its_command_line_stops_the_run_at_fram
 def test_a_signal_after_the_command_is_over_ends_the_process_with_the_command_s_status(sig, status):
     """The interpreter's clean-up after a run takes a second or two; a signal then (a scheduler's, as the run
     finishes) ends the process at once with the status cc-train decided, not by the signal's default action."""
-    import sys
-
     code = ("import os, signal, time\n"
             "from cc_torchrl.trainers.signals import exit_on_signal\n"
             f"exit_on_signal({status})\n"
@@ -237,8 +235,6 @@ def test_a_signal_after_the_command_is_over_ends_the_process_with_the_command_s_
 def test_a_signal_in_the_interpreter_s_last_tear_down_leaves_the_command_s_status():
     """After the exit handlers Python puts back the default action of each signal it handled; a SIGTERM while
     the modules are torn down then ended a finished command with -15 (status 143 here before the fix)."""
-    import sys
-
     code = ("import os, signal, time\n"
             "from cc_torchrl.trainers.signals import exit_on_signal\n"
             "class SignalInTearDown:\n"  # a module global's finalizer: runs after the exit handlers
@@ -256,8 +252,6 @@ def test_a_signal_in_the_interpreter_s_last_tear_down_leaves_the_command_s_statu
 def test_a_signal_while_a_later_exit_handler_waits_still_ends_the_process_with_the_command_s_status():
     """The tear-down's SIGTERM is ignored only after the last exit handler: one that waits (multiprocessing's
     join of a worker that does not exit) still ends at once on SIGTERM, with the command's status."""
-    import sys
-
     code = ("import multiprocessing, time\n"
             "from cc_torchrl.trainers.signals import exit_on_signal\n"
             "worker = multiprocessing.get_context('fork').Process(target=time.sleep, args=(60,))\n"
@@ -278,8 +272,6 @@ def test_a_signal_while_a_later_exit_handler_waits_still_ends_the_process_with_t
 
 
 def test_a_second_signal_ends_the_process_at_once_with_128_plus_its_number():
-    import sys
-
     code = ("import signal, time\n"
             "from cc_torchrl.trainers.signals import StopSignals\n"
             "print('progress so far', end='')\n"
