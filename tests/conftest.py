@@ -3,6 +3,9 @@ import os
 # one intra-op thread in every process the suite starts (its workers, the collectors' workers, cc-train):
 # the suite runs in a process per core, and OpenMP threads that spin beside another busy process slow both
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+# what cc-train's main() sets before Ray is imported, for the runs in this process (Ray reads it as it is imported):
+# otherwise Ray's C++ core takes SIGTERM over as Ray starts, and a SIGTERM then crashes the process
+os.environ.setdefault("RAY_DISABLE_FAILURE_SIGNAL_HANDLER", "1")
 
 import subprocess  # noqa: E402 (after the thread count, which torch reads when imported)
 import sys

@@ -61,7 +61,7 @@ from cc_torchrl.trainers.outputs import (check_logger, check_video_logger, make_
 from cc_torchrl.trainers.progress import Progress
 from cc_torchrl.trainers.resume import check_frames_left, check_resume, resume_point
 from cc_torchrl.trainers.run_state import RunState
-from cc_torchrl.trainers.signals import StopSignals, TrainingInterrupted, hold_stop_signals
+from cc_torchrl.trainers.signals import StopSignals, TrainingInterrupted, hold_stop_signals, keep_stop_handlers
 from cc_torchrl.trainers.update import NonFiniteError, UpdateStep
 
 __all__ = ["TrainingInterrupted", "TrainingRun", "train", "resolve_device", "total_frames_of",
@@ -403,12 +403,12 @@ class TrainingRun:
                 collector = make_collector(cfg.collector.name, WorkerEnvGuard(make_copies, self.worker_errors),
                                            self.policy, num_workers=cfg.collector.num_workers, **kwargs)
         elif self.ray:  # Ray actors, here or on a cluster (the run directory may be far)
-            # Ray installs SIGTERM handlers of its own as it starts (one exits, one aborts): the signals wait,
-            # blocked, until this run's handlers are back
-            with hold_stop_signals():
+            # ray.init installs SIGTERM handlers of its own (one exits, one shuts Ray down): this run's stay.
+            # Nothing is blocked: Ray's daemons, which would inherit the mask, answer its shutdown's SIGTERM
+            # (blocked, they cost a second each: 5 s of a stop); Ray blocks SIGINT in them itself
+            with keep_stop_handlers():
                 collector = make_collector("ray", make_copies, self.policy, num_workers=cfg.collector.num_workers,
                                            ray_address=cfg.collector.get("ray_address"), **kwargs)
-                self.stop.claim()
         else:
             env = self.env if cfg.collector.num_envs == 1 else make_copies()
             # cudagraphs on CUDA: TorchRL captures the acting policy too (it reads no value on the host:
@@ -416,7 +416,8 @@ class TrainingRun:
             capture = bool(cfg.cudagraphs) and torch.device(self.device).type == "cuda"
             collector = make_collector("sync", make_copies, self.policy, env=env, cudagraph_policy=capture,
                                        **kwargs)
-        collector.set_seed(cfg.seed + frames)
+        if self.stop.signum is None:  # a run stopped as its workers start does not wait for them (Ray's: 3 s)
+            collector.set_seed(cfg.seed + frames)
         return collector
 
     def _close_collector(self) -> None:

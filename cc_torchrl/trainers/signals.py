@@ -18,7 +18,7 @@ import signal
 import sys
 import threading
 
-__all__ = ["TrainingInterrupted", "StopSignals", "hold_stop_signals", "exit_on_signal"]
+__all__ = ["TrainingInterrupted", "StopSignals", "hold_stop_signals", "keep_stop_handlers", "exit_on_signal"]
 
 log = logging.getLogger("cc_torchrl")
 
@@ -87,13 +87,6 @@ class StopSignals:
         _flush_outputs()
         os._exit(128 + signum)
 
-    def claim(self) -> None:
-        """Install the handlers again where a library replaced them while active (``ray.init`` sets its own
-        SIGTERM handler, which exits the process)."""
-        if self._depth and threading.current_thread() is threading.main_thread():
-            for sig in self.SIGNALS:
-                signal.signal(sig, self._handle)
-
     def __enter__(self) -> StopSignals:
         self._depth += 1
         if self._depth == 1 and threading.current_thread() is threading.main_thread():
@@ -161,8 +154,8 @@ def _ignore_stop_signals_at_the_end() -> None:
 def hold_stop_signals():
     """Hold SIGINT and SIGTERM back, blocked, while processes start: worker processes (a blocked
     signal stays blocked across fork and exec, so that Ctrl-C, which reaches the whole process
-    group, stops the main process between batches instead of killing the workers under it), or
-    Ray, which installs handlers of its own as it starts. The signals are blocked, not ignored:
+    group, stops the main process between batches instead of killing the workers under it).
+    The signals are blocked, not ignored:
     one that arrives meanwhile is kept (delivered when they are unblocked, or at once on another
     thread), so it still stops the run."""
     if threading.current_thread() is not threading.main_thread():
@@ -173,3 +166,44 @@ def hold_stop_signals():
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+@contextlib.contextmanager
+def keep_stop_handlers():
+    """Keep the SIGTERM and SIGINT handlers in place while a library starts that installs its own
+    (``ray.init`` installs one that exits the process, and its node one that shuts Ray down and exits
+    with 1): while active, ``signal.signal`` for either signal installs nothing and returns the handler
+    in place; on leaving, the handlers from before are installed again, should one have come by
+    another path (a reference to ``signal.signal`` taken earlier, a C library's ``sigaction``).
+    Other signals pass through.
+
+    Unlike :func:`hold_stop_signals`, nothing is blocked: the processes the library starts meanwhile
+    (Ray's daemons) inherit the signal mask, and with SIGTERM blocked they would not answer their own
+    graceful shutdown (Ray then waits a second for each before it kills it). Only the main thread can
+    install signal handlers, so the only ``signal.signal`` calls this changes are those the main
+    thread makes inside the block: the library's. Elsewhere this does nothing.
+
+    Examples:
+        >>> with StopSignals() as stop:
+        ...     with keep_stop_handlers():
+        ...         previous = signal.signal(signal.SIGTERM, signal.SIG_DFL)  # a library's own handler
+        ...         os.kill(os.getpid(), signal.SIGTERM)
+        ...     previous == stop._handle, stop.signum == signal.SIGTERM
+        (True, True)
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    install = signal.signal
+    kept = {sig: signal.getsignal(sig) for sig in StopSignals.SIGNALS}
+
+    def keeping(signum, handler):
+        return signal.getsignal(signum) if signum in kept else install(signum, handler)
+
+    signal.signal = keeping
+    try:
+        yield
+    finally:
+        signal.signal = install
+        for sig, handler in kept.items():  # also over a C library's own sigaction, which getsignal does not see
+            signal.signal(sig, handler)

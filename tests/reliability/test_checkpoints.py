@@ -22,6 +22,7 @@ from cc_torchrl.data import make_replay_buffer
 from cc_torchrl.trainers.checkpoint import (CHECKPOINT_DIR, latest_checkpoint, load_checkpoint, read_state,
                                             save_checkpoint)
 from cc_torchrl.trainers.loop import train
+from cc_torchrl.trainers.signals import StopSignals, keep_stop_handlers
 from tests.cli import cc_train, cc_train_cmd, cli_env
 from tests.conftest import compose_config, tiny
 
@@ -269,6 +270,23 @@ def test_a_signal_while_a_later_exit_handler_waits_still_ends_the_process_with_t
         os.kill(worker, signal.SIGKILL)
         proc.kill()
         proc.communicate()
+
+
+def test_a_library_starting_inside_keep_stop_handlers_leaves_sigterm_and_sigint_to_the_run():
+    """What ray.init does as it starts: its signal.signal calls for SIGTERM and SIGINT install nothing (and return
+    the run's handler), other signals pass through, and a handler set by another path (a reference to
+    signal.signal taken before) is replaced by the run's on leaving."""
+    bound = signal.signal  # a library's own reference, taken at its import
+    with StopSignals() as stop:
+        with keep_stop_handlers():
+            assert signal.signal(signal.SIGINT, signal.SIG_IGN) == stop._handle
+            assert signal.getsignal(signal.SIGINT) == stop._handle
+            usr1 = signal.signal(signal.SIGUSR1, signal.SIG_IGN)
+            assert signal.getsignal(signal.SIGUSR1) == signal.SIG_IGN
+            bound(signal.SIGTERM, signal.SIG_DFL)
+        assert signal.signal is bound
+        assert signal.getsignal(signal.SIGTERM) == stop._handle and signal.getsignal(signal.SIGINT) == stop._handle
+        signal.signal(signal.SIGUSR1, usr1)
 
 
 def test_a_second_signal_ends_the_process_at_once_with_128_plus_its_number():

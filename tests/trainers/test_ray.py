@@ -5,6 +5,9 @@ everywhere.
 """
 
 import importlib.util
+import os
+import signal
+from pathlib import Path
 
 import pytest
 import torch
@@ -14,6 +17,7 @@ from cc_torchrl.configs import ConfigError, validate
 from cc_torchrl.data import make_collector
 from cc_torchrl.trainers.checkpoint import latest_checkpoint, read_state
 from cc_torchrl.trainers.faults import EnvCrashError
+from cc_torchrl.trainers.signals import TrainingInterrupted
 from tests.conftest import compose_config, tiny
 
 
@@ -113,6 +117,46 @@ def test_ray_collector_trains_its_actors_get_the_pushed_weights_and_the_run_resu
                          tmp_path)
     assert summary["frames"] == 450 and summary["resumed_from_frames"] == 300
     assert read_state(latest_checkpoint(tmp_path))["update"]["num_updates"] == 350  # 200, then 50 per batch
+    assert not ray.is_initialized()
+
+
+def sigterm_blocked_in_children() -> dict[int, bool]:
+    """This process's children (a local Ray instance's daemons), each with whether it blocks SIGTERM."""
+    blocked = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            if int(stat.read_text().rsplit(")", 1)[1].split()[1]) == os.getpid():
+                mask = next(line for line in (stat.parent / "status").read_text().splitlines()
+                            if line.startswith("SigBlk:"))
+                blocked[int(stat.parent.name)] = bool(int(mask.split()[1], 16) & 1 << (signal.SIGTERM - 1))
+        except (OSError, StopIteration):  # a process that ended meanwhile
+            continue
+    return blocked
+
+
+def test_a_sigterm_as_ray_starts_reaches_the_run_and_ray_s_daemons_answer_sigterm(ray, tmp_path, monkeypatch):
+    """ray.init installs SIGTERM handlers of its own (one exits the process, one shuts Ray down and exits with 1):
+    a SIGTERM right after them reaches the run's handler, and the run stops at frame 0 with a checkpoint. Nothing
+    is blocked while Ray starts, so its daemons answer the SIGTERM of Ray's shutdown (blocked, as they were, each
+    cost Ray's one-second wait before its SIGKILL: five seconds of a stop)."""
+    import cc_torchrl.trainers.loop as loop
+
+    real_init, seen = ray.init, {}
+
+    def init_then_signal(*args, **kwargs):
+        context = real_init(*args, **kwargs)
+        seen["blocked"] = sigterm_blocked_in_children()
+        os.kill(os.getpid(), signal.SIGTERM)
+        return context
+
+    monkeypatch.setattr(ray, "init", init_then_signal)
+    with pytest.raises(TrainingInterrupted) as caught:
+        loop.train(compose_config(tiny(["collector=ray", "collector.num_workers=1", "eval.episodes=0"], "td3")),
+                   tmp_path)
+    assert caught.value.signum == signal.SIGTERM and caught.value.frames == 0
+    assert read_state(latest_checkpoint(tmp_path))["frames"] == 0
+    assert seen["blocked"], "the local Ray instance's daemons should be this process's children"
+    assert not any(seen["blocked"].values()), seen["blocked"]
     assert not ray.is_initialized()
 
 
