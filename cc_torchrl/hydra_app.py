@@ -165,7 +165,10 @@ def _command(invocation: Invocation) -> None:
                 raise
             report_line(f"error: {message}", file_too=False)
             sys.exit(EXIT_USER_ERROR)
-        print(text)
+        try:
+            print(text, flush=True)
+        except BrokenPipeError:  # cc-train --help | head: the reader stopped reading, and has what it wanted
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # (no second error as Python exits)
         return
     os.environ.setdefault(_FULL_ERROR, "1" if os.environ.get("HYDRA_FULL_ERROR") == "1" else "0")
     user_value = os.environ.get("HYDRA_FULL_ERROR")

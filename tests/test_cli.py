@@ -5,14 +5,16 @@ In this process (:func:`tests.cli.cc_train`) but for the joblib sweeps, the coll
 
 import dataclasses
 import json
+import os
 import re
+import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 from omegaconf import OmegaConf
 
-from tests.cli import cc_train, cc_train_process, run_process
+from tests.cli import cc_train, cc_train_cmd, cc_train_process, cli_env, run_process
 from tests.conftest import tiny
 
 
@@ -165,6 +167,19 @@ def test_help_says_the_exit_statuses_and_what_a_resume_may_change_from_their_def
         shown = "the learning rates" if key.endswith("lr") else "the budget" if key == "env.default_frames" else key
         assert shown in said, key
     assert "optim.batch_size" not in said and "loss" not in said
+
+
+def test_help_into_a_pipe_its_reader_closed_ends_quietly(tmp_path):
+    """``cc-train --help | head``: the reader stops reading (here, before the first line), and cc-train exits 0
+    with nothing on stderr (before, a BrokenPipeError's traceback and status 1). Its own process: no torch."""
+    read, write = os.pipe()
+    os.close(read)
+    try:
+        result = subprocess.run(cc_train_cmd("--help"), cwd=tmp_path, env=cli_env(), stdout=write,
+                                stderr=subprocess.PIPE, text=True, timeout=60)
+    finally:
+        os.close(write)
+    assert result.returncode == 0 and result.stderr == "", result.stderr[-2000:]
 
 
 def test_a_failing_job_does_not_stop_the_sweep(tmp_path):
