@@ -3,8 +3,9 @@
 A signal is never lost: ``cc-train`` installs the handlers before it imports the pipeline, so a
 signal during start-up is kept and the loop stops at its first check; while the collector's
 worker processes start, the signals are blocked in the starting thread, not ignored, so one that
-arrives then waits for the handler instead of vanishing. A second signal ends the process at
-once (:meth:`StopSignals.force`).
+arrives then waits for the handler instead of vanishing (:func:`hold_stop_signals`); while Ray
+starts, which installs handlers of its own, the run's stay in place (:func:`keep_stop_handlers`).
+A second signal ends the process at once (:meth:`StopSignals.force`).
 """
 
 from __future__ import annotations
@@ -76,14 +77,18 @@ class StopSignals:
 
     @staticmethod
     def force(signum: int) -> None:
-        """End the process now: kill the worker processes it started, then exit with 128 + ``signum``
-        (130 for SIGINT, 143 for SIGTERM) without waiting for anything. Nothing is left half-written
-        under its own name: checkpoints and outputs are written under temporary names and renamed."""
+        """End the process now: kill the processes it started and theirs (the collector's workers, a local
+        Ray instance's daemons and their agents), then exit with 128 + ``signum`` (130 for SIGINT, 143 for
+        SIGTERM) without waiting for anything. Nothing is left half-written under its own name: checkpoints
+        and outputs are written under temporary names and renamed."""
         name = signal.Signals(signum).name
         print(f"cc-train: second signal ({name}): exiting now, without waiting; the newest complete checkpoint "
               "is intact (resume=true continues from it).", file=sys.stderr, flush=True)
         for child in multiprocessing.active_children():
             child.kill()
+        for pid in _descendants():
+            with contextlib.suppress(OSError):  # (one that ended meanwhile)
+                os.kill(pid, signal.SIGKILL)
         _flush_outputs()
         os._exit(128 + signum)
 
@@ -105,6 +110,27 @@ class StopSignals:
         self._previous.clear()
         if StopSignals._active is self:
             StopSignals._active = None
+
+
+def _descendants() -> list[int]:
+    """The processes this one started and theirs, all of them at once (a local Ray instance's agents are its
+    raylet's children, and outlive it), read from ``/proc``; none where there is no ``/proc``."""
+    children: dict[int, list[int]] = {}
+    with contextlib.suppress(OSError):
+        for entry in os.listdir("/proc"):
+            if entry.isdigit():
+                try:
+                    with open(f"/proc/{entry}/stat") as stat:  # pid (name) state ppid ...
+                        ppid = int(stat.read().rsplit(")", 1)[1].split()[1])
+                except (OSError, ValueError, IndexError):  # a process that ended meanwhile
+                    continue
+                children.setdefault(ppid, []).append(int(entry))
+    found, todo = [], [os.getpid()]
+    while todo:
+        for pid in children.get(todo.pop(), ()):
+            found.append(pid)
+            todo.append(pid)
+    return found
 
 
 def _flush_outputs() -> None:
@@ -206,4 +232,5 @@ def keep_stop_handlers():
     finally:
         signal.signal = install
         for sig, handler in kept.items():  # also over a C library's own sigaction, which getsignal does not see
-            signal.signal(sig, handler)
+            if handler is not None:  # (None: a handler Python did not install, which it cannot put back)
+                signal.signal(sig, handler)

@@ -290,15 +290,30 @@ def test_a_library_starting_inside_keep_stop_handlers_leaves_sigterm_and_sigint_
 
 
 def test_a_second_signal_ends_the_process_at_once_with_128_plus_its_number():
-    code = ("import signal, time\n"
+    """... and kills what it started, and what those started (a local Ray instance's agents, children of its
+    raylet, outlived a forced exit before: the grandchild here)."""
+    code = ("import signal, subprocess, sys, time\n"
             "from cc_torchrl.trainers.signals import StopSignals\n"
+            "child = subprocess.Popen(['sh', '-c', 'sleep 60 & echo $!; wait'], stdout=subprocess.PIPE, text=True)\n"
+            "print(child.pid, child.stdout.readline().strip(), file=sys.stderr, flush=True)\n"
             "print('progress so far', end='')\n"
             "StopSignals.force(signal.SIGTERM)\n"
             "time.sleep(30)\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert result.returncode == 128 + signal.SIGTERM, result.stderr[-2000:]
     assert result.stdout == "progress so far"
-    assert result.stderr.startswith("cc-train: second signal (SIGTERM): exiting now, without waiting;")
+    started, said = result.stderr.split("\n", 1)
+    assert said.startswith("cc-train: second signal (SIGTERM): exiting now, without waiting;")
+    time.sleep(0.2)  # the killed child and grandchild, reparented, are reaped
+    for pid in map(int, started.split()):
+        assert not alive(pid), f"process {pid}, started by the forced process, outlived it"
+
+
+def alive(pid: int) -> bool:
+    try:
+        return "State:\tZ" not in Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return False
 
 
 def test_a_checkpoint_holds_the_transitions_not_the_capacity(tmp_path):
