@@ -31,7 +31,7 @@ from pathlib import Path
 from cc_torchrl._words import one_line
 from cc_torchrl.exits import EXIT_USER_ERROR  # a user error's status, as cc-train's and cc-report's
 
-__all__ = ["main", "EvalError"]
+__all__ = ["main", "command", "EvalError"]
 
 
 class EvalError(ValueError):
@@ -209,5 +209,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USER_ERROR
 
 
+def command() -> None:
+    """The ``cc-eval`` console script: :func:`main`, then the process ends at once with its status, without the
+    interpreter's tear-down of torch and TorchRL (:func:`~cc_torchrl.trainers.signals.end_after`)."""
+    from cc_torchrl.trainers.signals import end_after
+
+    end_after(main)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    command()

@@ -26,6 +26,7 @@ This module is the entry point, :func:`main`, and imports nothing but the standa
 has installed the signal handlers: a SIGTERM or SIGINT from the process's first moments on stops the run
 (with a checkpoint, see :doc:`/exit_statuses`) instead of killing it. The Hydra application (the task
 function :func:`train_task`, ``--help``'s :func:`help_text`) is :mod:`cc_torchrl.hydra_app`, imported by main().
+The console script is :func:`command`: main(), then the process's end without the interpreter's tear-down.
 """
 
 from __future__ import annotations
@@ -34,7 +35,7 @@ import os
 
 from cc_torchrl._lazy import lazy_exports
 
-__all__ = ["main", "train_task", "help_text"]
+__all__ = ["main", "command", "train_task", "help_text"]
 
 #: name -> the module it comes from (imported on first use, after main() has installed the signal handlers)
 _EXPORTS = {"train_task": "cc_torchrl.hydra_app", "help_text": "cc_torchrl.hydra_app"}
@@ -63,7 +64,16 @@ def main() -> None:
         exit_on_signal(0)  # (before the handlers above are let go: no moment at the default action between)
 
 
-if __name__ == "__main__":  # python -m cc_torchrl.train: the module's one copy, as cc-train has it
-    from cc_torchrl.train import main as _main
+def command() -> None:
+    """The ``cc-train`` console script (and ``python -m cc_torchrl.train``): :func:`main`, then the process ends
+    at once with its status, without the interpreter's tear-down of torch and TorchRL
+    (:func:`~cc_torchrl.trainers.signals.end_after`)."""
+    from cc_torchrl.trainers.signals import end_after  # the standard library only
 
-    _main()
+    end_after(main)
+
+
+if __name__ == "__main__":  # python -m cc_torchrl.train: the module's one copy, as cc-train has it
+    from cc_torchrl.train import command as _command
+
+    _command()

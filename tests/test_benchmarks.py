@@ -350,3 +350,17 @@ def test_signal_stress_signals_a_run_and_tabulates_what_it_did(tmp_path, capsys)
     assert (trials, stopped, finished, in_time, exit_0) == ("1", "0", "0", "1", "0") and line[-1] == "0 of 1", line
     text = (tmp_path / "stress.md").read_text()
     assert text.startswith("# SIGTERM 0 s after the start, per collector") and "1 moments per setting, each 0 s" in text
+
+
+def test_process_exit_times_both_endings_and_writes_its_table(tmp_path):
+    """The plumbing at the smallest size: one round of the exit measure, each ending timed, and the table."""
+    from benchmarks import process_exit
+
+    result = process_exit.main(["--measures", "exit", "--rounds", "1", "--json", str(tmp_path / "exit.json"),
+                                "--markdown", str(tmp_path / "exit.md")])
+    (row,) = result["rows"]
+    assert row["measure"] == "exit" and 0 < row["end_after_s"] < 10 and 0 < row["python_s"] < 10
+    assert row["ratio"] == pytest.approx(row["end_after_s"] / row["python_s"])
+    (line,) = [r for r in table_rows((tmp_path / "exit.md").read_text()) if r[0] == "exit"]
+    assert line[1:4] == [f"{row['python_s']:.2f}", f"{row['end_after_s']:.2f}", f"{row['ratio']:.2f}"]
+    assert json.loads((tmp_path / "exit.json").read_text())[0]["measure"] == "exit"

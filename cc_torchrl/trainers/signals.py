@@ -5,7 +5,8 @@ signal during start-up is kept and the loop stops at its first check; while the 
 worker processes start, the signals are blocked in the starting thread, not ignored, so one that
 arrives then waits for the handler instead of vanishing (:func:`hold_stop_signals`); while Ray
 starts, which installs handlers of its own, the run's stay in place (:func:`keep_stop_handlers`).
-A second signal ends the process at once (:meth:`StopSignals.force`).
+A second signal ends the process at once (:meth:`StopSignals.force`). A console script's process ends
+without the interpreter's own tear-down once its command is over (:func:`end_after`).
 """
 
 from __future__ import annotations
@@ -18,8 +19,11 @@ import os
 import signal
 import sys
 import threading
+from collections.abc import Callable
+from typing import NoReturn
 
-__all__ = ["TrainingInterrupted", "StopSignals", "hold_stop_signals", "keep_stop_handlers", "exit_on_signal"]
+__all__ = ["TrainingInterrupted", "StopSignals", "hold_stop_signals", "keep_stop_handlers", "exit_on_signal",
+           "end_after"]
 
 log = logging.getLogger("cc_torchrl")
 
@@ -163,6 +167,36 @@ def exit_on_signal(status: int) -> None:
         signal.signal(sig, handler)
     global _status_decided
     _status_decided = True
+
+
+def end_after(main: Callable[[], int | None]) -> NoReturn:
+    """A console script's whole process: ``main()`` decides the exit status (its return value, or its
+    ``sys.exit``), then the process ends as Python's exit would, less the interpreter's tear-down.
+
+    What Python's exit does before its tear-down is done here, in its order and by its own functions: the
+    threads' exit callbacks (concurrent.futures' and joblib's executors) and the join of every thread that is
+    not a daemon (``threading._shutdown``), then the exit handlers (``atexit``: multiprocessing's join of its
+    workers, ``logging.shutdown``, Ray's shutdown), then the console is flushed. What is skipped is the tear-down
+    of every module and object after them, 1.4 to 1.9 s once torch and TorchRL are imported, at the end of every
+    command and of every stop. Nothing the pipeline writes is left to a finalizer: checkpoints and outputs are
+    whole when written, the CSV and TensorBoard loggers write each value out as it is logged. An exception other
+    than ``SystemExit`` takes Python's own way out (its traceback, status 1), as does a Python without these
+    two functions.
+    """
+    try:
+        status = main()
+    except SystemExit as done:
+        status = done.code
+    shutdown, exit_handlers = getattr(threading, "_shutdown", None), getattr(atexit, "_run_exitfuncs", None)
+    if shutdown is None or exit_handlers is None:
+        sys.exit(status)
+    if status is not None and not isinstance(status, int):  # sys.exit("message"): as Python reports it
+        print(status, file=sys.stderr)
+        status = 1
+    shutdown()
+    exit_handlers()  # (each handler's error is printed, and the next one runs, as at Python's exit)
+    _flush_outputs()
+    os._exit(status or 0)
 
 
 @atexit.register  # at import, before torch's and the collectors' own: so it runs after them, the last exit handler

@@ -289,6 +289,50 @@ def test_a_library_starting_inside_keep_stop_handlers_leaves_sigterm_and_sigint_
         signal.signal(signal.SIGUSR1, usr1)
 
 
+def test_a_console_script_ends_as_python_would_less_the_tear_down(tmp_path):
+    """end_after: the status is main()'s; what Python's exit does first still happens, in its order (an executor's
+    pending task, a thread that is not a daemon, the exit handlers, the console's buffer); the tear-down of the
+    modules after them does not (an object that prints as it is torn down stays silent)."""
+    code = ("import atexit, concurrent.futures, sys, threading, time\n"
+            "from cc_torchrl.trainers.signals import end_after\n"
+            "class TornDown:\n"
+            "    def __del__(self): print('torn down', flush=True)\n"
+            "kept = TornDown()\n"
+            "def main():\n"
+            "    pool = concurrent.futures.ThreadPoolExecutor(1)\n"
+            "    pool.submit(lambda: (time.sleep(0.3), open(sys.argv[1] + '/task', 'w').write('done')))\n"
+            "    threading.Thread(target=lambda: (time.sleep(0.3), print('thread joined'))).start()\n"
+            "    atexit.register(print, 'exit handler ran')\n"
+            "    print('buffered', end='')\n"
+            "    sys.exit(int(sys.argv[2]) if sys.argv[2].isdigit() else sys.argv[2])\n"
+            "end_after(main)\n")
+    for status, expected in (("3", 3), ("0", 0), ("a message", 1)):
+        result = subprocess.run([sys.executable, "-c", code, str(tmp_path), status], capture_output=True, text=True,
+                                timeout=60)
+        assert result.returncode == expected, result.stderr[-2000:]
+        assert result.stdout == "bufferedthread joined\nexit handler ran\n"
+        assert (tmp_path / "task").read_text() == "done"
+        assert result.stderr == ("a message\n" if expected == 1 else "")
+
+
+def test_the_console_scripts_end_without_the_tear_down():
+    """cc-train and cc-eval are end_after(main); ``python -m cc_torchrl.train`` too."""
+    from importlib.metadata import entry_points
+
+    scripts = {ep.name: ep.value for ep in entry_points(group="console_scripts") if ep.name.startswith("cc-")}
+    assert scripts["cc-train"] == "cc_torchrl.train:command"
+    assert scripts["cc-eval"] == "cc_torchrl.eval:command"
+    result = subprocess.run([sys.executable, "-c", "import atexit, runpy, sys\n"
+                             "class TornDown:\n"
+                             "    def __del__(self): print('torn down', flush=True)\n"
+                             "sys.modules['kept'] = TornDown()\n"
+                             "sys.argv = ['cc-train', '--help']\n"
+                             "runpy.run_module('cc_torchrl.train', run_name='__main__')\n"],
+                            capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "cc-train" in result.stdout and "torn down" not in result.stdout
+
+
 def test_a_second_signal_ends_the_process_at_once_with_128_plus_its_number():
     """... and kills what it started, and what those started (a local Ray instance's agents, children of its
     raylet, outlived a forced exit before: the grandchild here)."""

@@ -90,5 +90,11 @@ def test_logger_without_its_package_is_a_clear_error(tmp_path, name, monkeypatch
 
 
 def test_tensorboard_logger(tmp_path):
+    """... and its events are on disk when the run returns (the writer queues them for two minutes unless closed)."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
     train(compose_config(tiny(["logger=tensorboard", "collector.total_frames=150"])), tmp_path)
-    assert list((tmp_path / "logs").rglob("events.out.tfevents*")), "no TensorBoard event file"
+    (events,) = (tmp_path / "logs").rglob("events.out.tfevents*")
+    accumulator = EventAccumulator(str(events))
+    accumulator.Reload()
+    assert [event.step for event in accumulator.Scalars("eval/return_mean")] == [150]
