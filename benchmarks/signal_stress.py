@@ -3,7 +3,9 @@
 For each collector setting, ``cc-train`` starts a tiny TD3 run on Pendulum-v1 (in a session of
 its own) and receives SIGTERM at a moment drawn uniformly from ``[0, --horizon]`` seconds after
 its start: during the imports, the set-up, the workers' start, collection, updates, evaluations,
-checkpoints, its final evaluation or its shutdown. Each trial records the exit status,
+checkpoints, its final evaluation or its shutdown. Each trial records whether cc-train's handler was in
+as the signal was sent (a signal in the interpreter's own start, before any of cc-train runs, has its
+default action), the exit status,
 the seconds from the signal to the exit, the stop line, the checkpoints, and the processes of the
 run's session left behind; then ``resume=true`` must finish the run at exactly
 ``collector.total_frames``. Run from the repository root (minutes per collector)::
@@ -67,6 +69,16 @@ def session_processes(sid: int) -> list[int]:
     return pids
 
 
+def catches(pid: int, signum: int) -> bool:
+    """Whether process ``pid`` has a handler of its own on ``signum`` now (its ``SigCgt`` mask)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    caught = next(line.split()[1] for line in status.splitlines() if line.startswith("SigCgt:"))
+    return bool(int(caught, 16) >> (signum - 1) & 1)
+
+
 def cc_train(*overrides: str) -> list[str]:
     return [sys.executable, "-m", "cc_torchrl.train", *overrides]
 
@@ -79,6 +91,8 @@ def trial(setting: str, delay: float, run_dir: Path, frames: int, limit: float, 
                             start_new_session=True)
     time.sleep(delay)
     done_before = proc.poll() is not None
+    # a signal before cc-train's handlers are in (the interpreter's own start) has its default action
+    before_handlers = not done_before and not catches(proc.pid, signal.SIGTERM)
     sent = time.monotonic()
     if not done_before:
         proc.send_signal(signal.SIGTERM)
@@ -98,7 +112,8 @@ def trial(setting: str, delay: float, run_dir: Path, frames: int, limit: float, 
         except OSError:
             pass
     stop = STOP_LINE.search(err)
-    row = {"setting": setting, "delay_s": round(delay, 2), "finished_before_signal": done_before, "hung": hung,
+    row = {"setting": setting, "delay_s": round(delay, 2), "finished_before_signal": done_before,
+           "before_handlers": before_handlers, "hung": hung,
            "exit": proc.returncode, "exit_s": round(seconds, 2), "stopped_at": int(stop[1]) if stop else None,
            "left_processes": len(left), "in_time": (not hung) and (done_before or seconds <= limit),
            "error": next((line for line in err.splitlines() if "error" in line.lower()), None)}
@@ -127,10 +142,12 @@ def markdown(rows: list[dict], args) -> str:
              + " after the start; a stop is in "
              f"time within {args.limit:g} s of the signal; the resume must end at {args.frames} frames.\n",
              "A run the signal reached after its last batch finishes instead (its final evaluation, checkpoint "
-             "and summary), as it should; it is counted apart.\n",
-             "| setting | trials | stopped by the signal | finished instead | in time | exit 0 | seconds to exit "
-             "(median / max) | hung | leftover processes | exact resumes | all checks |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "and summary), as it should; it is counted apart. So is a signal that came before cc-train's "
+             "handlers were in (the process's SigCgt as it was sent): in the interpreter's own start, it has its "
+             "default action (-15, nothing written, nothing to resume), and fails the checks.\n",
+             "| setting | trials | stopped by the signal | finished instead | before the handlers | in time | exit 0 "
+             "| seconds to exit (median / max) | hung | leftover processes | exact resumes | all checks |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for setting in dict.fromkeys(r["setting"] for r in rows):
         group = [r for r in rows if r["setting"] == setting]
         stopped = [r for r in group if not r.get("completed")]
@@ -139,7 +156,7 @@ def markdown(rows: list[dict], args) -> str:
         exact = sum(r.get("resumed_frames") == args.frames for r in resumed)
         lines.append(
             f"| {setting} | {len(group)} | {sum(r['stopped_at'] is not None for r in group)} "
-            f"| {sum(bool(r.get('completed')) for r in group)} "
+            f"| {sum(bool(r.get('completed')) for r in group)} | {sum(bool(r.get('before_handlers')) for r in group)} "
             f"| {sum(r['in_time'] for r in group)} | {sum(r['exit'] == 0 for r in group)} "
             f"| {secs[len(secs) // 2]:.1f} / {secs[-1]:.1f} | {sum(r['hung'] for r in group)} "
             f"| {sum(r['left_processes'] for r in group)} | {exact} of {len(resumed)} | {sum(r['ok'] for r in group)} "

@@ -9,6 +9,8 @@ import doctest
 import importlib
 import json
 import os
+import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -343,11 +345,23 @@ def test_signal_stress_signals_a_run_and_tabulates_what_it_did(tmp_path, capsys)
                                  "--no-resume", "--json", str(out), "--markdown", str(tmp_path / "stress.md")])
     (row,) = json.loads(out.read_text())
     assert row["setting"] == "sync" and not row["finished_before_signal"] and not row["hung"]
+    assert row["before_handlers"], "a signal at once comes before cc-train's handlers"
     assert row["exit"] == -15 and row["left_processes"] == 0, row  # killed by SIGTERM's default action
     assert status == 1 and not row["ok"], "a run killed before it could stop is not a clean stop"
     (line,) = [r for r in table_rows((tmp_path / "stress.md").read_text()) if r[0] == "sync"]
-    trials, stopped, finished, in_time, exit_0 = line[1:6]
-    assert (trials, stopped, finished, in_time, exit_0) == ("1", "0", "0", "1", "0") and line[-1] == "0 of 1", line
+    trials, stopped, finished, before, in_time, exit_0 = line[1:7]
+    assert (trials, stopped, finished, before, in_time, exit_0) == ("1", "0", "0", "1", "1", "0"), line
+    assert line[-1] == "0 of 1", line
+    handled = subprocess.Popen([sys.executable, "-c", "import signal, time\n"
+                                "signal.signal(signal.SIGTERM, lambda *a: None)\nprint(flush=True)\ntime.sleep(30)"],
+                               stdout=subprocess.PIPE, text=True)
+    try:
+        handled.stdout.readline()
+        assert signal_stress.catches(handled.pid, signal.SIGTERM), "a handler installed is a handler caught"
+        assert not signal_stress.catches(handled.pid, signal.SIGUSR1)
+    finally:
+        handled.kill()
+        handled.communicate()
     text = (tmp_path / "stress.md").read_text()
     assert text.startswith("# SIGTERM 0 s after the start, per collector") and "1 moments per setting, each 0 s" in text
 

@@ -152,9 +152,11 @@ def exit_on_signal(status: int) -> None:
     """The command is over, its files written and its exit status decided: from here to the process's end,
     SIGTERM and SIGINT end it at once with that ``status``.
 
-    The interpreter's clean-up after a run (torch's, the collectors', the loggers') takes a second or two.
-    Without this, a signal in that window (a scheduler's SIGTERM as the run finishes) would kill the process
-    with the signal's default action, and its status (143, 130) would say the run was cut short when it was not.
+    What follows still takes a moment: the exit handlers (multiprocessing's join of its workers, Ray's
+    shutdown), and, in a process that does not end by :func:`end_after`, the interpreter's tear-down of torch
+    and TorchRL, a second or two. Without this, a signal in that window (a scheduler's SIGTERM as the run
+    finishes) would kill the process with the signal's default action, and its status (143, 130) would say
+    the run was cut short when it was not.
     """
     if threading.current_thread() is not threading.main_thread():
         return
@@ -177,8 +179,8 @@ def end_after(main: Callable[[], int | None]) -> NoReturn:
     threads' exit callbacks (concurrent.futures' and joblib's executors) and the join of every thread that is
     not a daemon (``threading._shutdown``), then the exit handlers (``atexit``: multiprocessing's join of its
     workers, ``logging.shutdown``, Ray's shutdown), then the console is flushed. What is skipped is the tear-down
-    of every module and object after them, 1.4 to 1.9 s once torch and TorchRL are imported, at the end of every
-    command and of every stop. Nothing the pipeline writes is left to a finalizer: checkpoints and outputs are
+    of every module and object after them, 1.5 s once torch and TorchRL are imported (0.12 s is left;
+    ``python -m benchmarks.process_exit``), at the end of every command and of every stop. Nothing the pipeline writes is left to a finalizer: checkpoints and outputs are
     whole when written, the CSV and TensorBoard loggers write each value out as it is logged. An exception other
     than ``SystemExit`` takes Python's own way out (its traceback, status 1), as does a Python without these
     two functions.
