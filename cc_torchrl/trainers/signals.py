@@ -180,10 +180,10 @@ def end_after(main: Callable[[], int | None]) -> NoReturn:
     not a daemon (``threading._shutdown``), then the exit handlers (``atexit``: multiprocessing's join of its
     workers, ``logging.shutdown``, Ray's shutdown), then the console is flushed. What is skipped is the tear-down
     of every module and object after them, 1.5 s once torch and TorchRL are imported (0.12 s is left;
-    ``python -m benchmarks.process_exit``), at the end of every command and of every stop. Nothing the pipeline writes is left to a finalizer: checkpoints and outputs are
-    whole when written, the CSV and TensorBoard loggers write each value out as it is logged. An exception other
-    than ``SystemExit`` takes Python's own way out (its traceback, status 1), as does a Python without these
-    two functions.
+    ``python -m benchmarks.process_exit``), at the end of every command and of every stop. Nothing the
+    pipeline writes is left to a finalizer: checkpoints and outputs are whole when written, the CSV and
+    TensorBoard loggers write each value out as it is logged. An exception other than ``SystemExit`` takes
+    Python's own way out (its traceback, status 1), as does a Python without these two functions.
     """
     try:
         status = main()
