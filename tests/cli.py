@@ -69,6 +69,14 @@ def python_m(module: str, *args: str, cwd, env: dict | None = None, timeout: flo
     return run_process([sys.executable, "-m", module, *args], cwd=cwd, env=env, timeout=timeout, check=check)
 
 
+def alive(pid: int) -> bool:
+    """Whether process ``pid`` still runs (a zombie, ended and not yet reaped, does not)."""
+    try:
+        return "State:\tZ" not in Path(f"/proc/{pid}/status").read_text()
+    except FileNotFoundError:
+        return False
+
+
 def cc_train_process(*args: str, cwd, env: dict | None = None, timeout: float = 300,
                      check: bool = False) -> subprocess.CompletedProcess:
     """``cc-train <args>`` in a process of its own (``python -m cc_torchrl.train``, :func:`run_process`)."""

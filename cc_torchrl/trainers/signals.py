@@ -88,7 +88,7 @@ class StopSignals:
         name = signal.Signals(signum).name
         print(f"cc-train: second signal ({name}): exiting now, without waiting; the newest complete checkpoint "
               "is intact (resume=true continues from it).", file=sys.stderr, flush=True)
-        for child in multiprocessing.active_children():
+        for child in multiprocessing.active_children():  # (all there is to kill where there is no /proc)
             child.kill()
         for pid in _descendants():
             with contextlib.suppress(OSError):  # (one that ended meanwhile)

@@ -23,7 +23,7 @@ from cc_torchrl.trainers.checkpoint import (CHECKPOINT_DIR, latest_checkpoint, l
                                             save_checkpoint)
 from cc_torchrl.trainers.loop import train
 from cc_torchrl.trainers.signals import StopSignals, keep_stop_handlers
-from tests.cli import cc_train, cc_train_cmd, cli_env
+from tests.cli import alive, cc_train, cc_train_cmd, cli_env
 from tests.conftest import compose_config, tiny
 
 
@@ -351,13 +351,6 @@ def test_a_second_signal_ends_the_process_at_once_with_128_plus_its_number():
     time.sleep(0.2)  # the killed child and grandchild, reparented, are reaped
     for pid in map(int, started.split()):
         assert not alive(pid), f"process {pid}, started by the forced process, outlived it"
-
-
-def alive(pid: int) -> bool:
-    try:
-        return "State:\tZ" not in Path(f"/proc/{pid}/status").read_text()
-    except FileNotFoundError:
-        return False
 
 
 def test_a_checkpoint_holds_the_transitions_not_the_capacity(tmp_path):

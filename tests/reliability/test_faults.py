@@ -12,7 +12,6 @@ import re
 import signal
 import subprocess
 import time
-from pathlib import Path
 
 import pytest
 
@@ -20,7 +19,7 @@ from cc_torchrl.trainers import checkpoint as checkpoint_module
 from cc_torchrl.trainers.checkpoint import CHECKPOINT_DIR, intact_checkpoint, latest_checkpoint, read_state
 from cc_torchrl.trainers.faults import OutputError
 from cc_torchrl.trainers.loop import train
-from tests.cli import cc_train, cc_train_cmd, cc_train_process, cli_env
+from tests.cli import alive, cc_train, cc_train_cmd, cc_train_process, cli_env
 from tests.conftest import compose_config, tiny
 from tests.reliability.envs import EXITS_IN_WORKER, RESET_RAISES, STEP_RAISES
 
@@ -103,8 +102,7 @@ def test_a_killed_collector_worker_is_detected_within_seconds(tmp_path, collecto
     assert intact_checkpoint(run)[1] == []
     time.sleep(1)
     for pid in workers:  # no worker is left behind
-        status = Path(f"/proc/{pid}/status")
-        assert not status.exists() or "zombie" in status.read_text().lower(), f"worker {pid} is still running"
+        assert not alive(pid), f"worker {pid} is still running"
 
 
 def test_a_worker_that_dies_while_the_collector_starts_on_resume_is_one_line_and_exit_4(tmp_path):

@@ -90,7 +90,8 @@ def test_logger_without_its_package_is_a_clear_error(tmp_path, name, monkeypatch
 
 
 def test_tensorboard_logger(tmp_path):
-    """... and its events are on disk when the run returns (the writer queues them for two minutes unless closed)."""
+    """... and its events are on disk when the run returns: cc-train's console script ends with os._exit (end_after),
+    so nothing may be left to a writer's finalizer."""
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     train(compose_config(tiny(["logger=tensorboard", "collector.total_frames=150"])), tmp_path)
